@@ -1,0 +1,289 @@
+"""Sparse tabular Q-learning for one decision type of the RLDC algorithm (paper eq. 23-25).
+
+One :class:`TabularQ` holds the Q tables of all agents taking the same kind of decision (e.g.
+every leader's LT learner). Each agent owns a separate table mapping a state key (``bytes``) to a
+row of Q values; rows are created only when an agent is updated in that state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+JOINT_LIMIT = 10_000
+"""Largest joint action space (``n_actions ** n_agents``) accepted with ``q_over="joint"``."""
+
+_Q_OVER = ("independent", "joint")
+
+
+class TabularQ:
+    """Sparse Q tables (dict: state key -> np.ndarray of Q values), one per agent, zero-initialised.
+
+    ``q_over="independent"``: agent i keeps Q_i(s, a_i) over its own action.
+    ``q_over="joint"``: agent i keeps Q_i(s, a) over the joint action ``a`` (flat index
+    ``np.ravel_multi_index(a, (n_actions,) * n_agents)``, agent 0 most significant) and plays its
+    own component of the joint action that maximises Q_i, as in the paper.
+
+    Update (eq. 25): Q(s,a) <- Q(s,a) + beta * (r + sigma * max_{a' valid in s'} Q(s',a') - Q(s,a)),
+    with ``beta`` the learning rate and ``sigma`` the discount factor.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        n_actions: int,
+        *,
+        beta: float,
+        sigma: float,
+        q_over: str = "independent",
+        rng: np.random.Generator,
+    ) -> None:
+        _check_int("n_agents", n_agents)
+        _check_int("n_actions", n_actions)
+        if not 0.0 < beta <= 1.0:
+            raise ValueError(f"beta={beta!r} must lie in (0, 1]")
+        if not 0.0 <= sigma <= 1.0:
+            raise ValueError(f"sigma={sigma!r} must lie in [0, 1]")
+        if q_over not in _Q_OVER:
+            raise ValueError(f"q_over={q_over!r} must be one of {_Q_OVER}")
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        joint_size = int(n_actions) ** int(n_agents)
+        if q_over == "joint" and joint_size > JOINT_LIMIT:
+            raise ValueError(
+                f"q_over='joint' needs n_actions ** n_agents = {n_actions} ** {n_agents} = "
+                f"{joint_size} joint actions, above the limit of {JOINT_LIMIT}; "
+                "use q_over='independent'"
+            )
+        self.n_agents = int(n_agents)
+        self.n_actions = int(n_actions)
+        self.beta = float(beta)
+        self.sigma = float(sigma)
+        self.q_over = q_over
+        self._joint = q_over == "joint"
+        self._row_len = joint_size if self._joint else self.n_actions
+        self._rng = rng
+        self._tables: list[dict[bytes, np.ndarray]] = [{} for _ in range(self.n_agents)]
+        self._zero = np.zeros(self._row_len)
+        self._zero.flags.writeable = False  # shared default for absent keys; must never change
+        self._agents = np.arange(self.n_agents)
+        # Place value of each agent's component in the flat joint index (agent 0 most significant).
+        self._strides = self.n_actions ** np.arange(self.n_agents - 1, -1, -1, dtype=np.int64)
+
+    # ------------------------------------------------------------------ reading
+
+    def _gather(self, keys: Sequence[bytes]) -> np.ndarray:
+        """Rows of every agent's table for its key, (n_agents, row_len); absent keys read as 0."""
+        zero = self._zero
+        return np.stack([t.get(k, zero) for t, k in zip(self._tables, keys)])
+
+    def q_values(self, keys: Sequence[bytes]) -> np.ndarray:
+        """Q of each agent's own action in its state, shape (n_agents, n_actions).
+
+        In joint mode: for each own action, the best joint value over the other agents' components
+        (no mask applied).
+        """
+        self._check_keys("keys", keys)
+        q = self._gather(keys)
+        if not self._joint:
+            return q
+        shape = (self.n_agents,) + (self.n_actions,) * self.n_agents
+        q = q.reshape(shape)
+        out = np.empty((self.n_agents, self.n_actions))
+        for i in range(self.n_agents):
+            others = tuple(j for j in range(self.n_agents) if j != i)
+            out[i] = q[i].max(axis=others) if others else q[i]
+        return out
+
+    def table_size(self) -> int:
+        """Total number of stored (visited and updated) states over all agents."""
+        return sum(len(t) for t in self._tables)
+
+    # ------------------------------------------------------------------ acting
+
+    def act(self, keys: Sequence[bytes], mask: np.ndarray, epsilon: float) -> np.ndarray:
+        """Epsilon-greedy actions over valid actions, int64 (n_agents,).
+
+        With probability ``epsilon`` (per agent) a uniformly random valid action, otherwise the
+        greedy one with ties broken uniformly at random. ``mask[i, a]`` True means valid.
+        """
+        self._check_keys("keys", keys)
+        mask = self._check_mask("mask", mask)
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon={epsilon!r} must lie in [0, 1]")
+        rng = self._rng
+        n = self.n_agents
+        q = self._gather(keys)
+        explore = rng.random(n) < epsilon
+        noise = rng.random((n, self.n_actions))
+        if self._joint:
+            jmask = _joint_mask(mask)
+            qm = np.where(jmask, q, -np.inf)
+            ties = qm == qm.max(axis=1, keepdims=True)
+            best = np.where(ties, rng.random(qm.shape), -1.0).argmax(axis=1)
+            greedy = (best // self._strides) % self.n_actions
+            explored = np.where(mask, noise, -1.0).argmax(axis=1)
+            return np.where(explore, explored, greedy).astype(np.int64)
+        qm = np.where(mask, q, -np.inf)
+        ties = qm == qm.max(axis=1, keepdims=True)
+        # One noise draw serves both branches: argmax of iid uniforms over a candidate set is a
+        # uniform pick from it (valid actions when exploring, tied greedy actions otherwise).
+        candidates = np.where(explore[:, None], mask, ties)
+        return np.where(candidates, noise, -1.0).argmax(axis=1).astype(np.int64)
+
+    # ------------------------------------------------------------------ learning
+
+    def update(
+        self,
+        keys: Sequence[bytes],
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_keys: Sequence[bytes],
+        next_mask: np.ndarray,
+        active: np.ndarray | None = None,
+        done: bool = False,
+    ) -> np.ndarray:
+        """One eq. (25) step for every active agent; returns TD errors (n_agents,), 0 if inactive.
+
+        ``actions`` are the agents' own actions (in joint mode, together the joint action taken).
+        ``done=True`` drops the bootstrap term. Inactive agents are left untouched and their state
+        key is not inserted.
+        """
+        n = self.n_agents
+        self._check_keys("keys", keys)
+        self._check_keys("next_keys", next_keys)
+        actions = np.asarray(actions)
+        if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(
+                f"actions must be an integer array of shape ({n},), "
+                f"got {actions.dtype} {actions.shape}"
+            )
+        if np.any((actions < 0) | (actions >= self.n_actions)):
+            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {actions.tolist()}")
+        rewards = np.asarray(rewards, dtype=np.float64)
+        if rewards.shape != (n,):
+            raise ValueError(f"rewards must have shape ({n},), got {rewards.shape}")
+        if not np.all(np.isfinite(rewards)):
+            raise ValueError(f"rewards must be finite, got {rewards.tolist()}")
+        next_mask = self._check_mask("next_mask", next_mask, require_valid=False)
+        if active is None:
+            active = np.ones(n, dtype=bool)
+        else:
+            active = np.asarray(active)
+            if active.shape != (n,) or active.dtype != np.bool_:
+                raise ValueError(
+                    f"active must be a bool array of shape ({n},), "
+                    f"got {active.dtype} {active.shape}"
+                )
+        if not active.any():
+            return np.zeros(n)
+
+        q = self._gather(keys)
+        if self._joint:
+            idx = np.full(n, int(actions @ self._strides), dtype=np.int64)
+        else:
+            idx = actions.astype(np.int64)
+        q_sa = q[self._agents, idx]
+
+        if done:
+            target = rewards
+        else:
+            if self._joint:
+                if not next_mask.any(axis=1).all():
+                    raise ValueError("next_mask: every row needs at least one valid action")
+                valid = _joint_mask(next_mask)
+            else:
+                if not next_mask[active].any(axis=1).all():
+                    raise ValueError("next_mask: every active agent needs a valid next action")
+                valid = next_mask
+            q_next = np.where(valid, self._gather(next_keys), -np.inf).max(axis=1)
+            target = rewards + self.sigma * np.where(active, q_next, 0.0)
+        td = np.where(active, target - q_sa, 0.0)
+
+        step = self.beta * td
+        row_len = self._row_len
+        for i in np.flatnonzero(active).tolist():
+            table = self._tables[i]
+            row = table.get(keys[i])
+            if row is None:
+                row = table[keys[i]] = np.zeros(row_len)
+            row[idx[i]] += step[i]
+        return td
+
+    # ------------------------------------------------------------------ persistence
+
+    def state_dict(self) -> dict:
+        """Plain, picklable copy of the tables and settings (the rng is not included)."""
+        return {
+            "n_agents": self.n_agents,
+            "n_actions": self.n_actions,
+            "q_over": self.q_over,
+            "beta": self.beta,
+            "sigma": self.sigma,
+            "tables": [{k: v.copy() for k, v in t.items()} for t in self._tables],
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore tables, ``beta`` and ``sigma``; a mismatched layout raises ValueError."""
+        for field in ("n_agents", "n_actions", "q_over"):
+            if field not in d:
+                raise ValueError(f"state dict lacks field {field!r}")
+            if d[field] != getattr(self, field):
+                raise ValueError(
+                    f"state dict {field}={d[field]!r} does not match this learner's "
+                    f"{field}={getattr(self, field)!r}"
+                )
+        tables = d.get("tables")
+        if not isinstance(tables, list) or len(tables) != self.n_agents:
+            raise ValueError(f"state dict field 'tables' must be a list of {self.n_agents} dicts")
+        new_tables: list[dict[bytes, np.ndarray]] = []
+        for i, t in enumerate(tables):
+            new: dict[bytes, np.ndarray] = {}
+            for k, v in t.items():
+                row = np.array(v, dtype=np.float64)
+                if not isinstance(k, bytes) or row.shape != (self._row_len,):
+                    raise ValueError(
+                        f"state dict field 'tables'[{i}] needs bytes keys and rows of shape "
+                        f"({self._row_len},), got {type(k).__name__} key, row {row.shape}"
+                    )
+                new[k] = row
+            new_tables.append(new)
+        beta, sigma = float(d.get("beta", self.beta)), float(d.get("sigma", self.sigma))
+        if not 0.0 < beta <= 1.0:
+            raise ValueError(f"state dict beta={beta!r} must lie in (0, 1]")
+        if not 0.0 <= sigma <= 1.0:
+            raise ValueError(f"state dict sigma={sigma!r} must lie in [0, 1]")
+        self._tables = new_tables
+        self.beta, self.sigma = beta, sigma
+
+    # ------------------------------------------------------------------ validation
+
+    def _check_keys(self, name: str, keys: Sequence[bytes]) -> None:
+        if len(keys) != self.n_agents:
+            raise ValueError(f"{name} must hold {self.n_agents} state keys, got {len(keys)}")
+
+    def _check_mask(self, name: str, mask: np.ndarray, require_valid: bool = True) -> np.ndarray:
+        mask = np.asarray(mask)
+        if mask.shape != (self.n_agents, self.n_actions) or mask.dtype != np.bool_:
+            raise ValueError(
+                f"{name} must be a bool array of shape ({self.n_agents}, {self.n_actions}), "
+                f"got {mask.dtype} {mask.shape}"
+            )
+        if require_valid and not mask.any(axis=1).all():
+            bad = np.flatnonzero(~mask.any(axis=1)).tolist()
+            raise ValueError(f"{name}: agents {bad} have no valid action")
+        return mask
+
+
+def _check_int(name: str, value: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name}={value!r} must be an integer >= 1")
+
+
+def _joint_mask(mask: np.ndarray) -> np.ndarray:
+    """Flat validity of every joint action, (n_actions ** n_agents,): outer product of rows."""
+    out = mask[0]
+    for row in mask[1:]:
+        out = np.logical_and.outer(out, row).ravel()
+    return out
