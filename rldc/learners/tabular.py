@@ -7,6 +7,7 @@ row of Q values; rows are created only when an agent is updated in that state.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -76,7 +77,7 @@ class TabularQ:
     def _gather(self, keys: Sequence[bytes]) -> np.ndarray:
         """Rows of every agent's table for its key, (n_agents, row_len); absent keys read as 0."""
         zero = self._zero
-        return np.stack([t.get(k, zero) for t, k in zip(self._tables, keys)])
+        return np.array([t.get(k, zero) for t, k in zip(self._tables, keys)])
 
     def q_values(self, keys: Sequence[bytes]) -> np.ndarray:
         """Q of each agent's own action in its state, shape (n_agents, n_actions).
@@ -112,25 +113,33 @@ class TabularQ:
         mask = self._check_mask("mask", mask)
         if not 0.0 <= epsilon <= 1.0:
             raise ValueError(f"epsilon={epsilon!r} must lie in [0, 1]")
-        rng = self._rng
-        n = self.n_agents
-        q = self._gather(keys)
-        explore = rng.random(n) < epsilon
-        noise = rng.random((n, self.n_actions))
+        zero = self._zero
+        q = np.array([t.get(k, zero) for t, k in zip(self._tables, keys)])
+        # Column 0 decides exploration, the rest are tie-breaking / exploration noise.
+        u = self._rng.random((self.n_agents, self.n_actions + 1))
+        explore = u[:, :1] < epsilon
+        noise = u[:, 1:]
         if self._joint:
-            jmask = _joint_mask(mask)
-            qm = np.where(jmask, q, -np.inf)
-            ties = qm == qm.max(axis=1, keepdims=True)
-            best = np.where(ties, rng.random(qm.shape), -1.0).argmax(axis=1)
-            greedy = (best // self._strides) % self.n_actions
-            explored = np.where(mask, noise, -1.0).argmax(axis=1)
-            return np.where(explore, explored, greedy).astype(np.int64)
+            own = np.where(mask, noise, -1.0).argmax(axis=1)
+            greedy = self._joint_greedy(q, mask)
+            return np.where(explore[:, 0], own, greedy).astype(np.int64, copy=False)
         qm = np.where(mask, q, -np.inf)
         ties = qm == qm.max(axis=1, keepdims=True)
-        # One noise draw serves both branches: argmax of iid uniforms over a candidate set is a
-        # uniform pick from it (valid actions when exploring, tied greedy actions otherwise).
-        candidates = np.where(explore[:, None], mask, ties)
-        return np.where(candidates, noise, -1.0).argmax(axis=1).astype(np.int64)
+        # Argmax of iid uniforms over a candidate set is a uniform pick from it: the valid actions
+        # when exploring, the tied greedy actions otherwise.
+        candidates = np.where(explore, mask, ties)
+        return np.where(candidates, noise, -1.0).argmax(axis=1).astype(np.int64, copy=False)
+
+    def _joint_greedy(self, q: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Own component of each agent's best valid joint action, ties broken at random."""
+        qm = q if mask.all() else np.where(_joint_mask(mask), q, -np.inf)
+        ties = qm == qm.max(axis=1, keepdims=True)
+        best = qm.argmax(axis=1)
+        tied = np.flatnonzero(ties.sum(axis=1) > 1)
+        if tied.size:  # noise only for rows that need it: joint rows can be long
+            noise = self._rng.random((tied.size, self._row_len))
+            best[tied] = np.where(ties[tied], noise, -1.0).argmax(axis=1)
+        return (best // self._strides) % self.n_actions
 
     # ------------------------------------------------------------------ learning
 
@@ -154,21 +163,20 @@ class TabularQ:
         self._check_keys("keys", keys)
         self._check_keys("next_keys", next_keys)
         actions = np.asarray(actions)
-        if actions.shape != (n,) or not np.issubdtype(actions.dtype, np.integer):
+        if actions.shape != (n,) or actions.dtype.kind not in "iu":
             raise ValueError(
                 f"actions must be an integer array of shape ({n},), "
                 f"got {actions.dtype} {actions.shape}"
             )
-        if np.any((actions < 0) | (actions >= self.n_actions)):
-            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {actions.tolist()}")
+        acts = actions.tolist()
+        if min(acts) < 0 or max(acts) >= self.n_actions:
+            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {acts}")
         rewards = np.asarray(rewards, dtype=np.float64)
         if rewards.shape != (n,):
             raise ValueError(f"rewards must have shape ({n},), got {rewards.shape}")
-        if not np.all(np.isfinite(rewards)):
-            raise ValueError(f"rewards must be finite, got {rewards.tolist()}")
         next_mask = self._check_mask("next_mask", next_mask, require_valid=False)
         if active is None:
-            active = np.ones(n, dtype=bool)
+            agents = range(n)
         else:
             active = np.asarray(active)
             if active.shape != (n,) or active.dtype != np.bool_:
@@ -176,40 +184,53 @@ class TabularQ:
                     f"active must be a bool array of shape ({n},), "
                     f"got {active.dtype} {active.shape}"
                 )
-        if not active.any():
-            return np.zeros(n)
+            agents = np.flatnonzero(active).tolist()
+            if not agents:
+                return np.zeros(n)
 
-        q = self._gather(keys)
-        if self._joint:
-            idx = np.full(n, int(actions @ self._strides), dtype=np.int64)
-        else:
-            idx = actions.astype(np.int64)
-        q_sa = q[self._agents, idx]
-
+        tables = self._tables
         if done:
             target = rewards
         else:
-            if self._joint:
-                if not next_mask.any(axis=1).all():
-                    raise ValueError("next_mask: every row needs at least one valid action")
-                valid = _joint_mask(next_mask)
-            else:
-                if not next_mask[active].any(axis=1).all():
-                    raise ValueError("next_mask: every active agent needs a valid next action")
-                valid = next_mask
-            q_next = np.where(valid, self._gather(next_keys), -np.inf).max(axis=1)
-            target = rewards + self.sigma * np.where(active, q_next, 0.0)
-        td = np.where(active, target - q_sa, 0.0)
+            zero = self._zero
+            q_next = np.array([t.get(k, zero) for t, k in zip(tables, next_keys)])
+            if not next_mask.all():
+                valid = _joint_mask(next_mask) if self._joint else next_mask
+                q_next = np.where(valid, q_next, -np.inf)
+            target = rewards + self.sigma * q_next.max(axis=1)
+        targets = target.tolist()
+        # One finiteness check covers NaN/inf rewards and active agents without a valid next
+        # action (their max is -inf); diagnose only on failure.
+        if not math.isfinite(sum(targets[i] for i in agents)):
+            self._diagnose(rewards, next_mask, agents, done)
 
-        step = self.beta * td
+        if self._joint:
+            joint = 0
+            for a in acts:
+                joint = joint * self.n_actions + a
+            acts = [joint] * n
+        beta = self.beta
         row_len = self._row_len
-        for i in np.flatnonzero(active).tolist():
-            table = self._tables[i]
+        td = [0.0] * n
+        for i in agents:
+            table = tables[i]
             row = table.get(keys[i])
             if row is None:
                 row = table[keys[i]] = np.zeros(row_len)
-            row[idx[i]] += step[i]
-        return td
+            a = acts[i]
+            delta = targets[i] - float(row[a])
+            row[a] += beta * delta
+            td[i] = delta
+        return np.array(td)
+
+    def _diagnose(self, rewards: np.ndarray, next_mask: np.ndarray, agents, done: bool) -> None:
+        """Raise the ValueError explaining a non-finite TD target."""
+        if not np.all(np.isfinite(rewards[agents])):
+            raise ValueError(f"rewards must be finite, got {rewards.tolist()}")
+        if self._joint:
+            raise ValueError("next_mask: every agent needs a valid next action in joint mode")
+        bad = [i for i in agents if not next_mask[i].any()]
+        raise ValueError(f"next_mask: active agents {bad} have no valid next action")
 
     # ------------------------------------------------------------------ persistence
 
