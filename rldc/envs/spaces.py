@@ -2,14 +2,16 @@
 
 A leader's flat action is one of ``P + 4`` (P = C(C, S_L) placements):
   ``a < P``   return to the depot this slot and install placement ``a`` (ER = 1, AP = a);
-  ``a >= P``  stay in service and move in direction ``a - P`` (ER = 0, LT = a - P; 0:+x 1:-x 2:+y 3:-y).
+  ``a >= P``  stay in service and move in direction ``a - P`` (ER = 0, LT = a - P;
+              0:+x 1:-x 2:+y 3:-y).
 A follower's flat action is one of ``8 M``: ``a = dc * 8 + ft * 2 + td`` (DC = leader to follow,
 FT = move inside the swarm, ignored on a switch, TD = delegate or not).
 
 Per-agent observations are the paper's per-learner states (section III), as integer vectors:
   leader  ``er``: energy levels of all leaders (M,); ``ap``: placement indices of all leaders (M,);
           ``lt``: leader large-grid cells (2M,) then each follower's leader (N,).
-  follower ``dc``: as ``lt``; ``ft``: follower small cells (2N,) then each follower's leader (N,);
+  follower ``dc``: as ``lt``; ``ft``: follower small cells (2N,), then each follower's leader
+          (N,);
           ``td``: its leader's applications (C,), its own applications (C,), each follower's leader (N,).
 """
 

@@ -110,7 +110,8 @@ class TabularQ:
         greedy one with ties broken uniformly at random. ``mask[i, a]`` True means valid.
         """
         self._check_keys("keys", keys)
-        mask = self._check_mask("mask", mask)
+        # Rows without a valid action are detected below (independent) or here (joint).
+        mask = self._check_mask("mask", mask, require_valid=self._joint)
         if not 0.0 <= epsilon <= 1.0:
             raise ValueError(f"epsilon={epsilon!r} must lie in [0, 1]")
         zero = self._zero
@@ -124,7 +125,10 @@ class TabularQ:
             greedy = self._joint_greedy(q, mask)
             return np.where(explore[:, 0], own, greedy).astype(np.int64, copy=False)
         qm = np.where(mask, q, -np.inf)
-        ties = qm == qm.max(axis=1, keepdims=True)
+        best = qm.max(axis=1, keepdims=True)
+        if best.min() == -np.inf:
+            self._check_mask("mask", mask)
+        ties = qm == best
         # Argmax of iid uniforms over a candidate set is a uniform pick from it: the valid actions
         # when exploring, the tied greedy actions otherwise.
         candidates = np.where(explore, mask, ties)
