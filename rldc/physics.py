@@ -94,7 +94,7 @@ def shannon_rate(bandwidth: float, sinr_linear: ArrayLike) -> Array:
 
 
 def transfer_time(bits: ArrayLike, rate: ArrayLike) -> Array:
-    """Eq. (3)/(4): time in s to send ``bits`` at ``rate`` bit/s (0 bits take 0 s; rate 0 takes inf)."""
+    """Eq. (3)/(4): seconds to send ``bits`` at ``rate`` bit/s (0 bits take 0 s)."""
     bits = np.asarray(bits, dtype=np.float64)
     rate = np.asarray(rate, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):

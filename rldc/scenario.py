@@ -174,7 +174,7 @@ class Scenario:
         else:
             if self.N < self.M:
                 raise ValueError(
-                    f"N={self.N}: must be >= M={self.M} (constraint (10): each swarm keeps a follower)"
+                    f"N={self.N}: must be >= M={self.M} (constraint (10): a follower per swarm)"
                 )
             cap = self.M * self.cells_per_swarm
             if self.N > cap:

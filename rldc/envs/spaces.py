@@ -12,7 +12,7 @@ Per-agent observations are the paper's per-learner states (section III), as inte
           ``lt``: leader large-grid cells (2M,) then each follower's leader (N,).
   follower ``dc``: as ``lt``; ``ft``: follower small cells (2N,), then each follower's leader
           (N,);
-          ``td``: its leader's applications (C,), its own applications (C,), each follower's leader (N,).
+          ``td``: its leader's applications (C,), its own (C,), each follower's leader (N,).
 """
 
 from __future__ import annotations
