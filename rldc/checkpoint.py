@@ -120,9 +120,12 @@ def load_checkpoint(
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} is not a file")
     try:
-        obj = torch.load(path, map_location=map_location, weights_only=False)
+        with open(path, "rb") as f:
+            f.read(1)
     except OSError as exc:
         raise CheckpointError(f"checkpoint {path} cannot be read: {exc}") from exc
+    try:
+        obj = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(f"checkpoint {path} is corrupt or truncated: {reason}") from exc

@@ -110,7 +110,8 @@ def _check_tag(tag: Any) -> str:
 
 def _parse_metrics_csv(path: Path) -> list[tuple[int, str, float, float]]:
     """Rows of a metrics.csv; a partial last line (no trailing newline) is dropped."""
-    text = path.read_text(encoding="utf-8", newline="")
+    with open(path, encoding="utf-8", newline="") as f:
+        text = f.read()
     if not text:
         return []
     truncated_tail = not text.endswith("\n")
@@ -279,9 +280,9 @@ class RunLogger:
         """Add a TensorBoard HParams entry for this run (written into this run's directory).
 
         Nested ``hparams`` are flattened with "."; values other than bool/int/float/str become
-        ``str``. ``metrics`` are logged as scalars at ``step`` (default: the last step logged,
-        else 0), skipping a tag already logged with the same value at that step; the HParams
-        dashboard shows each metric tag's latest value.
+        ``str`` (torch's summary stores bools as 0/1). ``metrics`` are logged as scalars at
+        ``step`` (default: the last step logged, else 0), skipping a tag already logged with the
+        same value at that step; the HParams dashboard shows each metric tag's latest value.
         """
         self._check_open()
         flat = _flatten_hparams(hparams)
@@ -504,7 +505,7 @@ class Progress:
         self.enabled = bool(enabled)
         self._bar: Any = None
         if self.enabled:
-            from tqdm.auto import tqdm
+            from tqdm import tqdm
 
             self._bar = tqdm(
                 total=self.total, desc=desc or None, file=self._stream, dynamic_ncols=True

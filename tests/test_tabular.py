@@ -227,6 +227,21 @@ def test_joint_active_and_exploration():
     assert set(acts[:, 1]) == {0, 1}
 
 
+def test_joint_input_validation():
+    q = make(n_agents=2, n_actions=2, q_over="joint")
+    dead = np.array([[True, True], [False, False]])
+    with pytest.raises(ValueError, match="no valid action"):
+        q.act([S0, S0], dead, 0.0)
+    # Joint mode needs a valid next joint action, so every agent's next row must have one.
+    with pytest.raises(ValueError, match="next_mask"):
+        q.update([S0, S0], a(0, 1), r(1, 1), [S1, S1], dead)
+    with pytest.raises(ValueError, match="rewards"):
+        q.update([S0, S0], a(0, 1), r(np.inf, 1), [S1, S1], ones(2, 2))
+    assert q.table_size() == 0
+    q.update([S0, S0], a(0, 1), r(1, 1), [S1, S1], dead, done=True)
+    assert q.state_dict()["tables"][0][S0] == approx([0.0, 0.1, 0.0, 0.0])
+
+
 def test_joint_refused_above_limit():
     assert 4**7 > JOINT_LIMIT >= 4**6
     with pytest.raises(ValueError, match=r"q_over.*16384.*10000"):

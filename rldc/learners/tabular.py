@@ -68,7 +68,6 @@ class TabularQ:
         self._tables: list[dict[bytes, np.ndarray]] = [{} for _ in range(self.n_agents)]
         self._zero = np.zeros(self._row_len)
         self._zero.flags.writeable = False  # shared default for absent keys; must never change
-        self._agents = np.arange(self.n_agents)
         # Place value of each agent's component in the flat joint index (agent 0 most significant).
         self._strides = self.n_actions ** np.arange(self.n_agents - 1, -1, -1, dtype=np.int64)
 
@@ -114,8 +113,7 @@ class TabularQ:
         mask = self._check_mask("mask", mask, require_valid=self._joint)
         if not 0.0 <= epsilon <= 1.0:
             raise ValueError(f"epsilon={epsilon!r} must lie in [0, 1]")
-        zero = self._zero
-        q = np.array([t.get(k, zero) for t, k in zip(self._tables, keys)])
+        q = self._gather(keys)
         # Column 0 decides exploration, the rest are tie-breaking / exploration noise.
         u = self._rng.random((self.n_agents, self.n_actions + 1))
         explore = u[:, :1] < epsilon
@@ -196,8 +194,7 @@ class TabularQ:
         if done:
             target = rewards
         else:
-            zero = self._zero
-            q_next = np.array([t.get(k, zero) for t, k in zip(tables, next_keys)])
+            q_next = self._gather(next_keys)
             if not next_mask.all():
                 valid = _joint_mask(next_mask) if self._joint else next_mask
                 q_next = np.where(valid, q_next, -np.inf)
@@ -206,7 +203,7 @@ class TabularQ:
         # One finiteness check covers NaN/inf rewards and active agents without a valid next
         # action (their max is -inf); diagnose only on failure.
         if not math.isfinite(sum(targets[i] for i in agents)):
-            self._diagnose(rewards, next_mask, agents, done)
+            self._diagnose(rewards, next_mask, agents)
 
         if self._joint:
             joint = 0
@@ -227,7 +224,7 @@ class TabularQ:
             td[i] = delta
         return np.array(td)
 
-    def _diagnose(self, rewards: np.ndarray, next_mask: np.ndarray, agents, done: bool) -> None:
+    def _diagnose(self, rewards: np.ndarray, next_mask: np.ndarray, agents: Sequence[int]) -> None:
         """Raise the ValueError explaining a non-finite TD target."""
         if not np.all(np.isfinite(rewards[agents])):
             raise ValueError(f"rewards must be finite, got {rewards.tolist()}")
@@ -312,3 +309,60 @@ def _joint_mask(mask: np.ndarray) -> np.ndarray:
     for row in mask[1:]:
         out = np.logical_and.outer(out, row).ravel()
     return out
+
+
+class TabularLearner:
+    """A decision's learner for B environments: one :class:`TabularQ` shared by the batch.
+
+    States arrive as integer arrays (B, n_agents, d) (the paper's per-learner states); the table
+    key of a state is its int16 bytes, an exact encoding of the state as printed.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        n_actions: int,
+        *,
+        beta: float,
+        sigma: float,
+        q_over: str,
+        rng: np.random.Generator,
+    ) -> None:
+        self.q = TabularQ(n_agents, n_actions, beta=beta, sigma=sigma, q_over=q_over, rng=rng)
+
+    @staticmethod
+    def keys(state: np.ndarray) -> list[list[bytes]]:
+        """Per environment, per agent state keys."""
+        s = np.ascontiguousarray(state, dtype=np.int16)
+        return [[row.tobytes() for row in env] for env in s]
+
+    def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
+        keys = self.keys(state)
+        return np.stack([self.q.act(k, m, epsilon) for k, m in zip(keys, mask)])
+
+    def update(
+        self,
+        state: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        next_state: np.ndarray,
+        next_mask: np.ndarray,
+        active: np.ndarray,
+        done: bool,
+    ) -> dict[str, float]:
+        keys, next_keys = self.keys(state), self.keys(next_state)
+        errs = [
+            self.q.update(k, a, r, nk, nm, act, done)
+            for k, a, r, nk, nm, act in zip(keys, action, reward, next_keys, next_mask, active)
+        ]
+        td = np.concatenate(errs)[np.asarray(active).ravel()]
+        return {"td_abs": float(np.abs(td).mean())} if td.size else {}
+
+    def size(self) -> int:
+        return self.q.table_size()
+
+    def state_dict(self) -> dict:
+        return self.q.state_dict()
+
+    def load_state_dict(self, d: dict) -> None:
+        self.q.load_state_dict(d)

@@ -1,0 +1,148 @@
+"""Fixed (non-learned) policies for each decision, vectorised over (B, agents).
+
+Each rule maps (observation, rng) to an int array of actions; masks are always respected.
+These are the baselines' and ablations' building blocks (spec section 9, issue 5 ablations).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rldc.envs.simulator import MOVES, Simulator
+
+Obs = dict[str, np.ndarray]
+Rule = Callable[[Simulator, Obs, np.random.Generator], NDArray[np.int64]]
+
+
+def random_valid(mask: NDArray[np.bool_], rng: np.random.Generator) -> NDArray[np.int64]:
+    """Uniform random valid action per row of a (..., A) mask."""
+    return np.argmax(rng.random(mask.shape) * mask, axis=-1)
+
+
+def _masked_argmax(score: NDArray, mask: NDArray[np.bool_], rng: np.random.Generator) -> NDArray:
+    """Argmax of score over valid actions, ties broken at random."""
+    noisy = np.where(mask, score + 1e-9 * rng.random(score.shape), -np.inf)
+    return np.argmax(noisy, axis=-1)
+
+
+# ------------------------------------------------------------------------------------- ER
+def er_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return random_valid(obs["mask_er"], rng)
+
+
+def er_never(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Return only when forced by the battery (the simulator's safety rule)."""
+    return (~obs["mask_er"][..., 0]).astype(np.int64)
+
+
+def er_threshold(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Return when the energy level is at most 2 units (or when forced)."""
+    low = obs["energy_level"] <= 2
+    return (low | ~obs["mask_er"][..., 0]).astype(np.int64)
+
+
+# ------------------------------------------------------------------------------------- AP
+def ap_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return random_valid(obs["mask_ap"], rng)
+
+
+def ap_keep(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return obs["placement_L"].copy()
+
+
+def ap_popularity(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Install the placement covering most of last slot's requests (ties at random)."""
+    req = sim.slot_record.get("requests") if sim.slot_record else None
+    B, M = obs["placement_L"].shape
+    if req is None:
+        counts = np.zeros((B, sim.C))
+    else:
+        counts = np.stack([np.bincount(r[r >= 0], minlength=sim.C) for r in req]).astype(float)
+    score = counts @ sim.placements.T.astype(float)  # (B, P)
+    score = np.broadcast_to(score[:, None, :], (B, M, score.shape[1]))
+    return _masked_argmax(score, obs["mask_ap"], rng)
+
+
+# ------------------------------------------------------------------------------------- LT
+def lt_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return random_valid(obs["mask_lt"], rng)
+
+
+def _neighbour_demand(
+    sim: Simulator, cells: NDArray, side: int, per: int, demand: NDArray
+) -> NDArray:
+    """Demand in each of the 4 neighbouring cells of a side x side lattice of blocks of per x per
+    small cells; demand is (B, Gc*Gc). Returns (B, A, 4)."""
+    B = demand.shape[0]
+    grid = demand.reshape(B, sim.Gc, sim.Gc)
+    if per > 1:
+        g = side * per
+        grid = grid[:, :g, :g].reshape(B, side, per, side, per).sum(axis=(2, 4))
+    target = cells[:, :, None, :] + MOVES[None, None]
+    inside = ((target >= 0) & (target < side)).all(axis=-1)
+    tx = np.clip(target[..., 0], 0, side - 1)
+    ty = np.clip(target[..., 1], 0, side - 1)
+    vals = grid[np.arange(B)[:, None, None], tx, ty]
+    return np.where(inside, vals, -1.0)
+
+
+def lt_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Move toward the neighbouring large grid with the most devices."""
+    if sim.sc.no_swarm:
+        score = _neighbour_demand(sim, obs["leader_cell"], sim.Gc, 1, obs["cell_devices"])
+    else:
+        score = _neighbour_demand(sim, obs["leader_cell"], sim.sc.G, sim.L, obs["cell_devices"])
+    return _masked_argmax(score.astype(float), obs["mask_lt"], rng)
+
+
+# ------------------------------------------------------------------------------------- DC
+def dc_stay(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return obs["leader_of"].copy()
+
+
+def dc_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return random_valid(obs["mask_dc"], rng)
+
+
+# ------------------------------------------------------------------------------------- FT
+def ft_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return random_valid(obs["mask_ft"], rng)
+
+
+def ft_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Move toward the neighbouring small cell with the most devices (inside the swarm)."""
+    score = _neighbour_demand(sim, obs["follower_cell"], sim.Gc, 1, obs["cell_devices"])
+    return _masked_argmax(score.astype(float), obs["mask_ft"], rng)
+
+
+# ------------------------------------------------------------------------------------- TD
+def td_always(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return np.where(obs["mask_td"][..., 1], 1, 0)
+
+
+def td_never(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return np.zeros(obs["leader_of"].shape, dtype=np.int64)
+
+
+def td_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    return random_valid(obs["mask_td"], rng)
+
+
+def td_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Delegate when the leader holds a type the follower lacks."""
+    lead = np.take_along_axis(obs["omega_L"], obs["leader_of"][..., None], axis=1)
+    useful = (lead & ~obs["omega_F"]).any(axis=2)
+    return np.where(useful & obs["mask_td"][..., 1], 1, 0)
+
+
+RULES: dict[str, dict[str, Rule]] = {
+    "er": {"random": er_random, "never": er_never, "threshold": er_threshold},
+    "ap": {"random": ap_random, "keep": ap_keep, "popularity": ap_popularity},
+    "lt": {"random": lt_random, "greedy": lt_greedy},
+    "dc": {"stay": dc_stay, "random": dc_random},
+    "ft": {"random": ft_random, "greedy": ft_greedy},
+    "td": {"always": td_always, "never": td_never, "random": td_random, "greedy": td_greedy},
+}

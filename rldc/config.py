@@ -1,0 +1,214 @@
+"""Dataclass schemas of the Hydra config groups and range validation (one clear error per key).
+
+Groups: ``env`` (a :class:`rldc.scenario.Scenario`), ``algo`` (which decisions are learned),
+``learner`` (``tabular`` or ``dqn``), ``experiment`` (presets with their own sweeps). Hydra refuses
+unknown keys and wrong types against these schemas; :func:`validate` checks value ranges.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from rldc.algos.coordinator import DECISIONS
+from rldc.algos.rules import RULES
+from rldc.rewards import AP_MODES, TD_MODES
+from rldc.scenario import Scenario
+
+
+class ConfigError(ValueError):
+    """A config value out of its allowed range."""
+
+
+@dataclass
+class AlgoConfig:
+    """Per decision: ``learn`` or a fixed rule of rldc.algos.rules."""
+
+    name: str = "rldc"
+    er: str = "learn"
+    ap: str = "learn"
+    lt: str = "learn"
+    dc: str = "learn"
+    ft: str = "learn"
+    td: str = "learn"
+    no_swarm: bool = False  # the no-swarm baseline changes the system, not only the policy
+
+
+@dataclass
+class LearnerConfig:
+    """Fields shared by every learner kind."""
+
+    kind: str = MISSING
+    sigma: float = 0.9  # discount factor (eq. 23)
+    epsilon: float = 0.1  # final / constant exploration rate
+    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
+    epsilon_decay_episodes: int = 0  # ... over this many episodes (0: constant epsilon)
+
+
+@dataclass
+class TabularConfig(LearnerConfig):
+    kind: str = "tabular"
+    beta: float = 0.1  # learning rate (eq. 25)
+    q_over: str = "independent"  # or "joint" where the joint action space is <= 1e4
+
+
+@dataclass
+class DQNLearnerConfig(LearnerConfig):
+    kind: str = "dqn"
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+    lr: float = 5e-4
+    batch_size: int = 256
+    buffer_size: int = 100_000
+    warmup: int = 1_000
+    utd: float = 0.25
+    target_tau: float = 0.01
+    target_update_every: int = 1
+    grad_clip: float = 10.0
+    huber_delta: float = 1.0
+    double: bool = True
+    reward_scale: float = 1.0
+    storage: str = "memory"
+    view: int = 2  # egocentric map radius, in the decision's own cells (features.py)
+
+
+@dataclass
+class TrainConfig:
+    episodes: int = 300
+    slots: int = 100  # T, slots per episode
+    batch_envs: int = 1  # B environments stepped together
+    checkpoint_every: int = 50  # episodes; 0 = only at the end
+    resume: str | None = None  # a run directory to continue
+    log_every: int = 1  # episodes between scalar logs
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 5  # greedy episodes per evaluation
+    every: int = 50  # training episodes between evaluations (and always at the end)
+
+
+@dataclass
+class RewardsConfig:
+    ap: str = "cumulative"  # as printed, or "since_placement"
+    td: str = "swarm"  # aggregated reading of eq. (22), or "printed"
+
+
+@dataclass
+class Config:
+    env: Scenario = field(default_factory=Scenario)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    learner: Any = MISSING
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    rewards: RewardsConfig = field(default_factory=RewardsConfig)
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+    threads: int = 1  # torch intra-op threads
+    name: str = "default"  # run name (used in output paths)
+    tensorboard: bool = True
+    progress: str = "auto"  # auto | on | off
+
+
+def register_configs() -> None:
+    """Register the schemas with Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    cs.store(group="env", name="env_schema", node=Scenario)
+    cs.store(group="algo", name="algo_schema", node=AlgoConfig)
+    cs.store(group="learner", name="tabular_schema", node=TabularConfig)
+    cs.store(group="learner", name="dqn_schema", node=DQNLearnerConfig)
+
+
+def _fail(key: str, value: Any, allowed: str) -> None:
+    raise ConfigError(f"{key}={value!r}: must be {allowed}")
+
+
+def scenario_from_cfg(cfg: DictConfig | dict) -> Scenario:
+    """The Scenario of a run: env group with T = train.slots and the algorithm's system switch."""
+    c = cfg if isinstance(cfg, dict) else OmegaConf.to_container(cfg, resolve=True)
+    env = dict(c["env"])
+    if env.get("T", c["train"]["slots"]) != c["train"]["slots"]:
+        _fail("env.T", env["T"], f"left to train.slots={c['train']['slots']} (set train.slots)")
+    if bool(env.get("no_swarm", False)) != bool(c["algo"]["no_swarm"]):
+        _fail("env.no_swarm", env["no_swarm"], "left to algo.no_swarm (choose algo=no_swarm)")
+    env["T"] = c["train"]["slots"]
+    env["no_swarm"] = bool(c["algo"]["no_swarm"])
+    try:
+        return Scenario.from_dict(env)
+    except ValueError as err:
+        raise ConfigError(f"env.{err}") from None
+
+
+def validate(cfg: DictConfig | dict) -> dict[str, Any]:
+    """Check every range; return the resolved plain config. Raises ConfigError (one line)."""
+    c = cfg if isinstance(cfg, dict) else OmegaConf.to_container(cfg, resolve=True)
+    tr, ev, lr, al, rw = c["train"], c["eval"], c["learner"], c["algo"], c["rewards"]
+    for key in ("episodes", "slots", "batch_envs", "log_every"):
+        if not isinstance(tr[key], int) or tr[key] < 1:
+            _fail(f"train.{key}", tr[key], "an integer >= 1")
+    if not isinstance(tr["checkpoint_every"], int) or tr["checkpoint_every"] < 0:
+        _fail("train.checkpoint_every", tr["checkpoint_every"], "an integer >= 0")
+    if not isinstance(ev["episodes"], int) or ev["episodes"] < 0:
+        _fail("eval.episodes", ev["episodes"], "an integer >= 0")
+    if not isinstance(ev["every"], int) or ev["every"] < 1:
+        _fail("eval.every", ev["every"], "an integer >= 1")
+    if not isinstance(c["seed"], int) or c["seed"] < 0:
+        _fail("seed", c["seed"], "an integer >= 0")
+    if not isinstance(c["threads"], int) or c["threads"] < 1:
+        _fail("threads", c["threads"], "an integer >= 1")
+    if c["device"] not in ("auto", "cpu", "cuda"):
+        _fail("device", c["device"], "one of auto, cpu, cuda")
+    if c["progress"] not in ("auto", "on", "off"):
+        _fail("progress", c["progress"], "one of auto, on, off")
+    for d in DECISIONS:
+        if al[d] != "learn" and al[d] not in RULES[d]:
+            _fail(f"algo.{d}", al[d], f"'learn' or one of {sorted(RULES[d])}")
+    if rw["ap"] not in AP_MODES:
+        _fail("rewards.ap", rw["ap"], f"one of {list(AP_MODES)}")
+    if rw["td"] not in TD_MODES:
+        _fail("rewards.td", rw["td"], f"one of {list(TD_MODES)}")
+    kind = lr.get("kind")
+    if kind not in ("tabular", "dqn"):
+        _fail("learner.kind", kind, "tabular or dqn")
+    if not 0.0 <= lr["sigma"] <= 1.0:
+        _fail("learner.sigma", lr["sigma"], "in [0, 1]")
+    for key in ("epsilon", "epsilon_start"):
+        if not 0.0 <= lr[key] <= 1.0:
+            _fail(f"learner.{key}", lr[key], "in [0, 1]")
+    if lr["epsilon_decay_episodes"] < 0:
+        _fail("learner.epsilon_decay_episodes", lr["epsilon_decay_episodes"], "an integer >= 0")
+    if kind == "tabular":
+        if not 0.0 < lr["beta"] <= 1.0:
+            _fail("learner.beta", lr["beta"], "in (0, 1]")
+        if lr["q_over"] not in ("independent", "joint"):
+            _fail("learner.q_over", lr["q_over"], "independent or joint")
+    else:
+        if not lr["hidden"] or any(int(h) < 1 for h in lr["hidden"]):
+            _fail("learner.hidden", lr["hidden"], "a non-empty list of integers >= 1")
+        if not (lr["lr"] > 0 and math.isfinite(lr["lr"])):
+            _fail("learner.lr", lr["lr"], "> 0")
+        for key in ("batch_size", "buffer_size", "target_update_every", "view"):
+            if lr[key] < 1:
+                _fail(f"learner.{key}", lr[key], "an integer >= 1")
+        if lr["buffer_size"] < lr["batch_size"]:
+            _fail(
+                "learner.buffer_size",
+                lr["buffer_size"],
+                f">= learner.batch_size={lr['batch_size']}",
+            )
+        if lr["warmup"] < 0:
+            _fail("learner.warmup", lr["warmup"], "an integer >= 0")
+        if not lr["utd"] > 0:
+            _fail("learner.utd", lr["utd"], "> 0")
+        if not 0.0 < lr["target_tau"] <= 1.0:
+            _fail("learner.target_tau", lr["target_tau"], "in (0, 1]")
+        if not lr["grad_clip"] > 0:
+            _fail("learner.grad_clip", lr["grad_clip"], "> 0")
+        if lr["storage"] not in ("memory", "memmap"):
+            _fail("learner.storage", lr["storage"], "memory or memmap")
+    scenario_from_cfg(c)
+    return c

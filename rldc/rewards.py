@@ -1,0 +1,104 @@
+"""Rewards of the six stochastic games (eq. 18-22 and r^DC), computed from the slot record only.
+
+All arrays carry the leading batch axis B. Units: r^LT, r^DC, r^FT, r^TD in bit/J; r^ER unitless;
+r^AP in tasks (bits / kappa).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rldc.scenario import Scenario
+
+AP_MODES = ("cumulative", "since_placement")
+TD_MODES = ("swarm", "printed")
+
+Float = NDArray[np.float64]
+
+
+def _ratio(num: Float, den: Float) -> Float:
+    """num / den with 0 where den == 0 (an idle UAV earns 0, never NaN)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def reward_er(rec: dict[str, np.ndarray]) -> Float:
+    """Eq. (18): -10 for every leader if constraint (11) is violated, else eps_m."""
+    eps = rec["eps"].astype(np.float64)
+    return np.where(rec["qos_violated"][:, None], -10.0, eps)
+
+
+def reward_lt(rec: dict[str, np.ndarray]) -> Float:
+    """Eq. (20): tasks of the swarm over the leader's energy spent this slot (bit/J)."""
+    swarm_F = np.einsum("bmn,bn->bm", rec["delta"].astype(np.float64), rec["task_F"])
+    spent = rec["e_comp_L"] + rec["e_pro_L"] + rec["e_ret_L"]
+    return _ratio(rec["task_L"] + swarm_F, spent)
+
+
+def reward_dc(rec: dict[str, np.ndarray], N: int) -> Float:
+    """r^DC = E^effi(t) for every follower."""
+    return np.broadcast_to(rec["ee"][:, None], (rec["ee"].shape[0], N)).astype(np.float64)
+
+
+def reward_ft(rec: dict[str, np.ndarray], sc: Scenario) -> Float:
+    """Eq. (21): follower tasks over its delegation, computing and propulsion energy (bit/J)."""
+    tx = sc.p_F * rec["t_dele"].sum(axis=2)
+    return _ratio(rec["task_F"], tx + rec["e_comp_F"] + rec["e_pro_F"])
+
+
+def reward_td(rec: dict[str, np.ndarray], sc: Scenario, mode: str = "swarm") -> Float:
+    """Eq. (22). ``swarm`` (default): (Task_F + Task_L of its leader) over the delegation
+    transmit energy plus both computing energies. ``printed``: the paper's double sum over m and
+    c, whose terms for other leaders reduce to the constant 1/(xi f_F^2) (see docs/model.md)."""
+    delta = rec["delta"].astype(np.float64)  # (B, M, N)
+    task_F, task_L = rec["task_F"], rec["task_L"]
+    e_F = sc.xi * sc.f_F**2 * task_F
+    e_L = sc.xi * sc.f_L**2 * task_L
+    if mode == "swarm":
+        own_L = np.einsum("bmn,bm->bn", delta, task_L)
+        own_eL = np.einsum("bmn,bm->bn", delta, e_L)
+        tx = sc.p_F * rec["t_dele"].sum(axis=2)
+        return _ratio(task_F + own_L, tx + e_F + own_eL)
+    if mode == "printed":
+        # term[b, m, n, c] = (Task_F + delta Task_L) / (p_F T_dele_{m,n,c} + xi f^2 Task_F + delta xi f^2 Task_L)
+        tx = sc.p_F * delta[..., None] * rec["t_dele"][:, None, :, :]  # (B, M, N, C)
+        num = task_F[:, None, :, None] + (delta * task_L[:, :, None])[..., None]
+        den = tx + e_F[:, None, :, None] + (delta * e_L[:, :, None])[..., None]
+        return _ratio(num, den).sum(axis=(1, 3))
+    raise ValueError(f"rewards.td={mode!r}: must be one of {TD_MODES}")
+
+
+class APReward:
+    """Eq. (19) bookkeeping: tasks computed by each leader, per episode or since its placement.
+
+    ``cumulative`` (as printed): r^AP_m(t) = tasks computed by leader m in slots 1..t.
+    ``since_placement``: tasks computed by m under its current placement (reset at each return).
+    """
+
+    def __init__(self, batch: int, M: int, kappa: float, mode: str = "cumulative") -> None:
+        if mode not in AP_MODES:
+            raise ValueError(f"rewards.ap={mode!r}: must be one of {AP_MODES}")
+        self.mode, self.kappa = mode, kappa
+        self.total = np.zeros((batch, M))
+        self.since = np.zeros((batch, M))
+
+    def reset(self) -> None:
+        self.total[:] = 0.0
+        self.since[:] = 0.0
+
+    def observe(self, rec: dict[str, np.ndarray]) -> Float:
+        """Add this slot's tasks; return the reward of each leader (B, M) for this slot."""
+        tasks = rec["task_L"] / self.kappa
+        self.total += tasks
+        self.since += tasks
+        reward = self.total.copy() if self.mode == "cumulative" else self.since.copy()
+        self.since[rec["eps"]] = 0.0  # a return starts a new placement
+        return reward
+
+    def state_dict(self) -> dict:
+        return {"total": self.total.copy(), "since": self.since.copy()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.total[:] = d["total"]
+        self.since[:] = d["since"]
