@@ -55,6 +55,18 @@ class Simulator:
         self.B = batch_size
         sc = self.sc
         self.M, self.N, self.K, self.C = sc.M, sc.N, sc.K, sc.C
+        self._b = np.arange(batch_size)[:, None]  # batch index for fancy indexing (B, 1)
+        self._b3 = self._b[:, :, None]
+        self._neighbours: dict[int, IntArray] = {}
+        self._action_n = {
+            "er": 2, "ap": math.comb(sc.C, sc.S_L), "lt": 4, "dc": self.M, "ft": 4, "td": 2
+        }  # fmt: skip
+        self._action_shapes = {k: (batch_size, getattr(self, w)) for k, w in ACTION_KEYS.items()}
+        self._action_sizes = np.concatenate(
+            [np.full(getattr(self, w), self._action_n[k]) for k, w in ACTION_KEYS.items()]
+        )[None]
+        self._iM = np.arange(self.M)[None]
+        self._iN = np.arange(self.N)[None]
         self.L = sc.l_over_q  # small cells per large-grid side
         self.Gc = int(math.floor(sc.W / sc.q + 1e-9))  # small cells per region side
         self.placements = placement_table(sc.C, sc.S_L)
@@ -165,7 +177,7 @@ class Simulator:
             return self.follower_off
         lc = self.leader_cell if leader_cell is None else leader_cell
         lo = self.leader_of if leader_of is None else leader_of
-        return np.take_along_axis(lc, lo[..., None], axis=1) * self.L + self.follower_off
+        return lc[self._b, lo] * self.L + self.follower_off
 
     def leader_xy(self) -> FloatArray:
         """Leaders' horizontal positions (B,M,2) in m."""
@@ -206,28 +218,24 @@ class Simulator:
         er[..., 0] = ~forced
         if sc.no_swarm:
             occ = self._occupancy_global()
-            lt = self._move_mask(self.leader_cell, self.Gc, occ, None)
-            ft = self._move_mask(self.follower_off, self.Gc, occ, None)
+            lt, self._stuck_lt = self._move_mask(self.leader_cell, self.Gc, occ, None)
+            ft, self._stuck_ft = self._move_mask(self.follower_off, self.Gc, occ, None)
             dc = np.zeros((B, N, M), dtype=bool)
             dc[np.arange(B)[:, None], np.arange(N), self.leader_of] = True
             td = np.zeros((B, N, 2), dtype=bool)
             td[..., 0] = True
         else:
-            occ_l = np.full((B, sc.G * sc.G), -1, dtype=np.int64)
-            np.put_along_axis(
-                occ_l,
-                self.leader_cell[..., 0] * sc.G + self.leader_cell[..., 1],
-                np.arange(M)[None],
-                axis=1,
-            )
-            lt = self._move_mask(self.leader_cell, sc.G, occ_l, None)
+            occ_l = np.full((B, sc.G * sc.G + 1), -1, dtype=np.int64)
+            occ_l[:, -1] = M  # sentinel: off the lattice
+            occ_l[self._b, self.leader_cell[..., 0] * sc.G + self.leader_cell[..., 1]] = self._iM
+            lt, self._stuck_lt = self._move_mask(self.leader_cell, sc.G, occ_l, None)
             occ_f = self._occupancy_swarm()
-            ft = self._move_mask(self.follower_off, self.L, occ_f, self.leader_of)
+            ft, self._stuck_ft = self._move_mask(self.follower_off, self.L, occ_f, self.leader_of)
             size = self._swarm_size()
-            can_leave = np.take_along_axis(size, self.leader_of, axis=1) >= 2
+            can_leave = size[self._b, self.leader_of] >= 2
             off_idx = self.follower_off[..., 0] * self.L + self.follower_off[..., 1]
             keys = np.arange(M)[None, None, :] * self.L**2 + off_idx[..., None]
-            free = np.take_along_axis(occ_f, keys.reshape(B, -1), axis=1).reshape(B, N, M) < 0
+            free = occ_f[self._b[:, :, None], keys] < 0
             dc = free & can_leave[..., None]
             dc[np.arange(B)[:, None], np.arange(N), self.leader_of] = True
             td = np.ones((B, N, 2), dtype=bool)
@@ -247,40 +255,50 @@ class Simulator:
         return np.bincount(flat, minlength=B * M).reshape(B, M)
 
     def _occupancy_swarm(self) -> IntArray:
-        """(B, M*L*L): follower index occupying each (swarm, offset) cell, or -1."""
+        """(B, M*L*L + 1): follower occupying each (swarm, offset) cell, or -1; sentinel last."""
         B, M, L = self.B, self.M, self.L
-        occ = np.full((B, M * L * L), -1, dtype=np.int64)
+        occ = np.full((B, M * L * L + 1), -1, dtype=np.int64)
+        occ[:, -1] = self.N  # sentinel: off the lattice
         keys = self.leader_of * L * L + self.follower_off[..., 0] * L + self.follower_off[..., 1]
-        np.put_along_axis(occ, keys, np.arange(self.N)[None], axis=1)
+        occ[self._b, keys] = self._iN
         return occ
 
     def _occupancy_global(self) -> IntArray:
-        """(B, Gc*Gc) no_swarm occupancy: UAV index (leaders 0..M-1, followers M..) or -1."""
-        occ = np.full((self.B, self.Gc * self.Gc), -1, dtype=np.int64)
+        """(B, Gc*Gc + 1) no_swarm occupancy: UAV (leaders first) or -1; sentinel last."""
+        occ = np.full((self.B, self.Gc * self.Gc + 1), -1, dtype=np.int64)
+        occ[:, -1] = self.M + self.N  # sentinel: off the lattice
         cells = np.concatenate([self.leader_cell, self.follower_off], axis=1)
-        np.put_along_axis(
-            occ, cells[..., 0] * self.Gc + cells[..., 1], np.arange(self.M + self.N)[None], axis=1
-        )
+        occ[self._b, cells[..., 0] * self.Gc + cells[..., 1]] = np.arange(self.M + self.N)[None]
         return occ
 
-    @staticmethod
-    def _move_mask(cell: IntArray, side: int, occ: IntArray, group: IntArray | None) -> BoolArray:
-        """(B, A, 4): moves that stay on a side x side lattice and land on a free cell.
+    def _neighbour_table(self, side: int) -> IntArray:
+        """(side*side, 4) flat index of each cell's neighbour per move, or -1 off the lattice."""
+        nb = self._neighbours.get(side)
+        if nb is None:
+            xy = np.stack(np.divmod(np.arange(side * side), side), axis=-1)
+            t = xy[:, None, :] + MOVES[None]
+            inside = ((t >= 0) & (t < side)).all(axis=-1)
+            nb = np.where(inside, t[..., 0] * side + t[..., 1], -1)
+            self._neighbours[side] = nb
+        return nb
 
-        ``group`` (B, A) selects a sub-lattice of ``occ`` (a swarm); ``None`` means one lattice.
-        An agent with no legal move gets an all-true mask and stays whatever it picks.
+    def _move_mask(
+        self, cell: IntArray, side: int, occ: IntArray, group: IntArray | None
+    ) -> tuple[BoolArray, BoolArray]:
+        """(B, A, 4) moves that stay on a side x side lattice onto a free cell; (B, A) stuck.
+
+        ``occ`` holds -1 for free cells plus one last always-occupied sentinel column that
+        off-lattice targets (index -1) hit. ``group`` (B, A) selects a sub-lattice (a swarm).
+        A stuck agent (no legal move) gets an all-true mask and stays whatever it picks.
         """
-        target = cell[:, :, None, :] + MOVES[None, None]
-        inside = ((target >= 0) & (target < side)).all(axis=-1)
-        idx = np.clip(target[..., 0], 0, side - 1) * side + np.clip(target[..., 1], 0, side - 1)
+        idx = self._neighbour_table(side)[cell[..., 0] * side + cell[..., 1]]
         if group is not None:
-            idx = idx + group[..., None] * side * side
-        B = cell.shape[0]
-        free = np.take_along_axis(occ, idx.reshape(B, -1), axis=1).reshape(idx.shape) < 0
-        mask = inside & free
+            idx = np.where(idx >= 0, idx + group[..., None] * side * side, -1)
+        mask = occ[self._b3, idx] < 0
         stuck = ~mask.any(axis=-1)
-        mask[stuck] = True
-        return mask
+        if stuck.any():
+            mask[stuck] = True
+        return mask, stuck
 
     def _forced_return(self) -> BoolArray:
         """Leaders whose energy would not cover one more slot plus the flight home afterwards."""
@@ -294,22 +312,28 @@ class Simulator:
 
     # -------------------------------------------------------------------- step
     def _check_actions(self, actions: dict[str, np.ndarray]) -> dict[str, IntArray]:
-        sizes = {"er": 2, "ap": len(self.placements), "lt": 4, "dc": self.M, "ft": 4, "td": 2}
-        out = {}
-        missing = sorted(set(ACTION_KEYS) - set(actions))
+        missing = [k for k in ACTION_KEYS if k not in actions]
         if missing:
             raise ValueError(f"actions missing key(s) {missing}; need {sorted(ACTION_KEYS)}")
-        for key, who in ACTION_KEYS.items():
-            a = np.asarray(actions[key])
-            shape = (self.B, self.M if who == "M" else self.N)
-            if a.shape != shape:
-                raise ValueError(f"action '{key}' has shape {a.shape}, expected {shape}")
-            if not np.issubdtype(a.dtype, np.integer):
+        out = {}
+        for key in ACTION_KEYS:
+            a = actions[key]
+            if not isinstance(a, np.ndarray):
+                a = np.asarray(a)
+            if a.shape != self._action_shapes[key]:
+                raise ValueError(
+                    f"action '{key}' has shape {a.shape}, expected {self._action_shapes[key]}"
+                )
+            if a.dtype.kind not in "iu":
                 raise ValueError(f"action '{key}' must hold integers, got dtype {a.dtype}")
-            if a.size and (a.min() < 0 or a.max() >= sizes[key]):
-                bad = a[(a < 0) | (a >= sizes[key])].ravel()[0]
-                raise ValueError(f"action '{key}'={bad} is outside its space [0, {sizes[key] - 1}]")
-            out[key] = a.astype(np.int64, copy=False)
+            out[key] = a
+        flat = np.concatenate([out[k].reshape(self.B, -1) for k in ACTION_KEYS], axis=1)
+        if ((flat < 0) | (flat >= self._action_sizes)).any():
+            for key in ACTION_KEYS:
+                a, n = out[key], self._action_n[key]
+                if a.min() < 0 or a.max() >= n:
+                    bad = a[(a < 0) | (a >= n)].ravel()[0]
+                    raise ValueError(f"action '{key}'={bad} is outside its space [0, {n - 1}]")
         return out
 
     def step(
@@ -338,7 +362,7 @@ class Simulator:
         refused = np.zeros(B, dtype=np.int64)
 
         # --- ER: return decisions (forced returns override a "stay").
-        er_ok = np.take_along_axis(masks["mask_er"], a["er"][..., None], axis=2)[..., 0]
+        er_ok = masks["mask_er"][self._b, self._iM, a["er"]]
         refused += (~er_ok).sum(axis=1)
         forced = self._forced & (a["er"] == 0)
         eps = (a["er"] == 1) | self._forced
@@ -347,12 +371,12 @@ class Simulator:
         # --- LT: leader moves (lowest index wins a contested grid).
         old_leader_cell = self.leader_cell
         old_follower_cell = self.follower_cell()
-        lt_ok = np.take_along_axis(masks["mask_lt"], a["lt"][..., None], axis=2)[..., 0]
+        lt_ok = masks["mask_lt"][self._b, self._iM, a["lt"]]
         refused += (~lt_ok & ~eps).sum(axis=1)
         target = old_leader_cell + MOVES[a["lt"]]
         lattice = self.Gc if sc.no_swarm else sc.G
         inside = ((target >= 0) & (target < lattice)).all(axis=-1)
-        mover = ~eps & lt_ok & inside
+        mover = ~eps & lt_ok & inside & ~self._stuck_lt
         tkey = np.where(mover, target[..., 0] * lattice + target[..., 1], -1 - np.arange(M))
         won = _first_claims(tkey)
         conflicts = (mover & ~won).sum(axis=1)
@@ -363,13 +387,13 @@ class Simulator:
         # --- DC and FT: follower clustering and moves.
         new_leader_of = self.leader_of
         switch = np.zeros((B, N), dtype=bool)
-        ft_ok = np.take_along_axis(masks["mask_ft"], a["ft"][..., None], axis=2)[..., 0]
+        ft_ok = masks["mask_ft"][self._b, self._iN, a["ft"]]
         if sc.no_swarm:
-            refused += (a["dc"] != self.leader_of).sum(axis=1) + (a["td"] != 0).sum(axis=1)
+            # One refusal per follower with a masked flat action (DC switch, TD = 1, or FT).
+            refused += ((a["dc"] != self.leader_of) | (a["td"] != 0) | ~ft_ok).sum(axis=1)
             target_f = self.follower_off + MOVES[a["ft"]]
             inside_f = ((target_f >= 0) & (target_f < self.Gc)).all(axis=-1)
-            fmover = ft_ok & inside_f
-            refused += (~ft_ok).sum(axis=1)
+            fmover = ft_ok & inside_f & ~self._stuck_ft
             key_f = np.where(
                 fmover, target_f[..., 0] * self.Gc + target_f[..., 1], -(10**9) - np.arange(N)
             )
@@ -385,9 +409,11 @@ class Simulator:
             new_off = np.where(fmover[..., None], target_f, self.follower_off)
             td = np.zeros((B, N), dtype=bool)
         else:
-            dc_ok = np.take_along_axis(masks["mask_dc"], a["dc"][..., None], axis=2)[..., 0]
-            refused += (~dc_ok).sum(axis=1)
-            want = dc_ok & (a["dc"] != self.leader_of)
+            dc_ok = masks["mask_dc"][self._b, self._iN, a["dc"]]
+            attempt = a["dc"] != self.leader_of  # a switch attempt skips FT, refused or not
+            # One refusal per follower: a masked switch, or a masked FT when staying.
+            refused += ((attempt & ~dc_ok) | (~attempt & ~ft_ok)).sum(axis=1)
+            want = dc_ok & attempt
             L2 = self.L**2
             off_idx = self.follower_off[..., 0] * self.L + self.follower_off[..., 1]
             dkey = np.where(want, a["dc"] * L2 + off_idx, -1 - np.arange(N))
@@ -396,9 +422,9 @@ class Simulator:
             want &= won_d
             # Constraint (10): a swarm whose members would all leave keeps its highest-index leaver.
             size = self._swarm_size()
-            leaving = np.zeros((B, M), dtype=np.int64)
-            np.add.at(leaving, (np.broadcast_to(bM, (B, N)), self.leader_of), want.astype(np.int64))
-            emptied = np.take_along_axis(leaving >= size, self.leader_of, axis=1) & want
+            flat_lo = (bM * M + self.leader_of).ravel()
+            leaving = np.bincount(flat_lo, weights=want.ravel(), minlength=B * M).reshape(B, M)
+            emptied = (leaving >= size)[self._b, self.leader_of] & want
             if emptied.any():
                 last = _last_of_group(emptied, self.leader_of, M)
                 conflicts += last.sum(axis=1)
@@ -408,8 +434,7 @@ class Simulator:
             # FT for followers that stay in their swarm; arrivals claim their cells first.
             target_f = self.follower_off + MOVES[a["ft"]]
             inside_f = ((target_f >= 0) & (target_f < self.L)).all(axis=-1)
-            fmover = ~switch & ft_ok & inside_f
-            refused += (~ft_ok & ~switch).sum(axis=1)
+            fmover = ~attempt & ft_ok & inside_f & ~self._stuck_ft
             arrive_key = np.where(switch, new_leader_of * L2 + off_idx, -1 - np.arange(N))
             move_key = np.where(
                 fmover,
@@ -432,7 +457,7 @@ class Simulator:
         step_xy = (new_follower_cell - old_follower_cell) * sc.q
         dist_F = np.hypot(step_xy[..., 0], step_xy[..., 1])
         if sc.follower_motion == "literal":
-            new_lxy = np.take_along_axis(leader_xy, new_leader_of[..., None], axis=1)
+            new_lxy = leader_xy[self._b, new_leader_of]
             old_fxy = (old_follower_cell + 0.5) * sc.q
             d_mn = np.hypot(*np.moveaxis(old_fxy - new_lxy, -1, 0))
             dist_F = sc.q + np.where(switch, d_mn, 0.0)
@@ -443,7 +468,7 @@ class Simulator:
         u = self.rng.random((2, B, self.K))
         requesting = u[0] < sc.p_request
         rank = np.searchsorted(self.zipf_cdf, u[1], side="right")
-        rtype = np.take_along_axis(self.popularity, np.minimum(rank, C - 1), axis=1)
+        rtype = self.popularity[self._b, np.minimum(rank, C - 1)]
         requests = np.where(requesting, rtype, -1)
         if requests_override is not None:
             requests = requests_override
@@ -453,14 +478,12 @@ class Simulator:
         n_srv = M + N if sc.no_swarm else N
         cellmap = np.full((B, self.Gc * self.Gc), -1, dtype=np.int64)
         srv_cell = new_follower_cell[..., 0] * self.Gc + new_follower_cell[..., 1]
-        np.put_along_axis(cellmap, srv_cell, (M if sc.no_swarm else 0) + np.arange(N)[None], axis=1)
+        cellmap[self._b, srv_cell] = (M if sc.no_swarm else 0) + self._iN
         if sc.no_swarm:
             lc = new_leader_cell[..., 0] * self.Gc + new_leader_cell[..., 1]
-            np.put_along_axis(cellmap, lc, np.where(eps, -1, np.arange(M)[None]), axis=1)
+            cellmap[self._b, lc] = np.where(eps, -1, self._iM)
         dev_cell = np.maximum(self.device_cell, 0)
-        served_by = np.where(
-            self.device_cell >= 0, np.take_along_axis(cellmap, dev_cell, axis=1), -1
-        )
+        served_by = np.where(self.device_cell >= 0, cellmap[self._b, dev_cell], -1)
         active = requesting & (served_by >= 0)
         if sc.no_swarm:
             gain = np.where(served_by < M, self.gain_L, self.gain_F)
@@ -511,10 +534,10 @@ class Simulator:
         else:
             task_F = task_srv
             overflow_F = local_bits - task_F
-            leader_away = np.take_along_axis(eps, new_leader_of, axis=1)
+            leader_away = eps[self._b, new_leader_of]
             phi_nc = (td & ~leader_away)[..., None] & ~omega_F & (cnt_F > 0)
             dele_bits = cnt_F * phi_nc * sc.kappa
-            h = follower_xy - np.take_along_axis(leader_xy, new_leader_of[..., None], axis=1)
+            h = follower_xy - leader_xy[self._b, new_leader_of]
             pl = physics.air_to_air_path_loss_db(
                 np.hypot(h[..., 0], h[..., 1]), sc.H_L - sc.H_F, sc.f_c
             )
@@ -522,15 +545,15 @@ class Simulator:
                 sc.B, physics.sinr(sc.p_F * physics.db_to_gain(pl), 0.0, sc.noise_w)
             )
             t_dele = physics.transfer_time(dele_bits, r_mn[..., None])  # eq. (4)
-            omega_of = np.take_along_axis(self.omega_L, new_leader_of[..., None], axis=1)
+            omega_of = self.omega_L[self._b, new_leader_of]
             leader_bits = (dele_bits * omega_of).sum(axis=2)
             drop_leader_no_app = (cnt_F * phi_nc * ~omega_of).sum(axis=(1, 2))
             drop_no_app = (cnt_F * ~omega_F * ~phi_nc).sum(axis=(1, 2))
-            vol_L = np.zeros((B, M))
-            np.add.at(vol_L, (np.broadcast_to(bM, (B, N)), new_leader_of), leader_bits)
+            flat_lo = (bM * M + new_leader_of).ravel()
+            vol_L = np.bincount(flat_lo, weights=leader_bits.ravel(), minlength=B * M).reshape(B, M)
             min_td_n = np.where(phi_nc, t_dele, np.inf).min(axis=2)
-            min_td = np.full((B, M), np.inf)
-            np.minimum.at(min_td, (np.broadcast_to(bM, (B, N)), new_leader_of), min_td_n)
+            of_m = new_leader_of[:, None, :] == np.arange(M)[None, :, None]  # (B, M, N)
+            min_td = np.where(of_m, min_td_n[:, None, :], np.inf).min(axis=2)
             min_td = np.where(np.isfinite(min_td), min_td, 0.0)
             cap_L = sc.f_L * np.maximum(0.0, t_hov_L - min_td)
             task_L = np.where(eps, 0.0, np.minimum(vol_L, cap_L))
@@ -626,28 +649,38 @@ class Simulator:
         return self.t >= self.sc.T
 
 
+_LOWER: dict[int, BoolArray] = {}
+
+
 def _first_claims(keys: IntArray) -> BoolArray:
     """(B, A) True where agent a is the lowest-index agent claiming keys[b, a] in its env.
 
     Keys that must never conflict are given unique negative values by the caller.
     """
     B, A = keys.shape
+    if A <= 64:  # pairwise is one vectorised op at small A
+        lower = _LOWER.get(A)
+        if lower is None:
+            lower = _LOWER[A] = np.tri(A, A, -1, dtype=bool)  # lower[i, j]: j < i
+        return ~((keys[:, :, None] == keys[:, None, :]) & lower).any(axis=2)
     order = np.argsort(keys, axis=1, kind="stable")  # stable: ties keep index order
-    sk = np.take_along_axis(keys, order, axis=1)
+    b = np.arange(B)[:, None]
+    sk = keys[b, order]
     first_sorted = np.ones((B, A), dtype=bool)
     first_sorted[:, 1:] = sk[:, 1:] != sk[:, :-1]
     first = np.empty_like(first_sorted)
-    np.put_along_axis(first, order, first_sorted, axis=1)
+    first[b, order] = first_sorted
     return first
 
 
 def _last_of_group(flag: BoolArray, group: IntArray, n_groups: int) -> BoolArray:
     """(B, A) True for the highest-index flagged agent of each group."""
     B, A = flag.shape
+    b = np.arange(B)[:, None]
     idx = np.where(flag, np.arange(A)[None], -1)
     last = np.full((B, n_groups), -1, dtype=np.int64)
-    np.maximum.at(last, (np.broadcast_to(np.arange(B)[:, None], (B, A)), group), idx)
-    return flag & (np.take_along_axis(last, group, axis=1) == np.arange(A)[None])
+    np.maximum.at(last, (np.broadcast_to(b, (B, A)), group), idx)
+    return flag & (last[b, group] == np.arange(A)[None])
 
 
 def _per_env(flags: BoolArray, flat_srv: IntArray, n_srv: int, B: int) -> IntArray:

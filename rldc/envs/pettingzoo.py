@@ -1,0 +1,290 @@
+"""PettingZoo ``ParallelEnv`` face of the simulator: one environment, one agent per UAV.
+
+Agents: ``leader_0..leader_{M-1}`` and ``follower_0..follower_{N-1}``. Actions are the flat
+encodings of ``rldc/envs/spaces.py`` (``Discrete(P + 4)`` for leaders, ``Discrete(8 M)`` for
+followers). Observations are ``Dict`` spaces holding the per-learner states as int64 ``Box`` es and
+the flat 0/1 ``action_mask`` (int8). Every agent is rewarded with the slot's E^effi (bit/J), the
+shared objective; the episode is truncated for all agents after ``T`` slots. Masked actions are
+passed through unchanged: the simulator refuses them (the agent stays) and counts them in the
+record's ``refused``.
+
+Observation bounds (inclusive), with G large grids per axis, L = l/q, Gc small cells per axis:
+  leader   ``er``  (M,)       energy levels in [0, ceil(E_max / E_unit)];
+           ``ap``  (M,)       placement indices in [0, P - 1];
+           ``lt``  (2M + N,)  leader cells in [0, G - 1] ([0, Gc - 1] with ``no_swarm``), then each
+                              follower's leader in [0, M - 1].
+  follower ``dc``  (2M + N,)  as ``lt``;
+           ``ft``  (3N,)      follower small cells in [0, G L - 1] ([0, Gc - 1] with
+                              ``no_swarm``), then each follower's leader in [0, M - 1];
+           ``td``  (2C + N,)  its leader's and its own applications in {0, 1}, then each
+                              follower's leader in [0, M - 1].
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from typing import Any
+
+import gymnasium
+import numpy as np
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+
+from rldc.envs import spaces
+from rldc.envs.simulator import Simulator
+from rldc.scenario import Scenario
+
+LEADER_KEYS = ("er", "ap", "lt")
+FOLLOWER_KEYS = ("dc", "ft", "td")
+# Global state of ``RLDCParallelEnv.state()``, in this order, each flattened.
+STATE_KEYS = (
+    "t",
+    "energy",
+    "energy_level",
+    "leader_cell",
+    "follower_cell",
+    "leader_of",
+    "placement_L",
+    "omega_L",
+    "omega_F",
+    "cell_devices",
+    "cell_requests",
+)
+RENDER_MODES = ("rgb_array",)
+
+
+def parallel_env(
+    render_mode: str | None = None, seed: int | None = None, **params: Any
+) -> RLDCParallelEnv:
+    """Build the env; every keyword is a ``Scenario`` parameter (unknown ones are refused)."""
+    return RLDCParallelEnv(Scenario.from_dict(params), render_mode=render_mode, seed=seed)
+
+
+class RLDCParallelEnv(ParallelEnv):
+    """The UAV-swarm MEC system as a PettingZoo parallel environment (a ``Simulator`` with B=1)."""
+
+    metadata = {"name": "rldc_v0", "render_modes": list(RENDER_MODES), "is_parallelizable": True}
+
+    def __init__(
+        self,
+        scenario: Scenario | None = None,
+        render_mode: str | None = None,
+        seed: int | None = None,
+    ):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode={render_mode!r}: must be None or one of {RENDER_MODES}")
+        self.render_mode = render_mode
+        self.sim = Simulator(scenario or Scenario(), batch_size=1, seed=seed)
+        sc = self.sim.sc
+        self.n_placements = len(self.sim.placements)
+        self.leaders = [f"leader_{i}" for i in range(sc.M)]
+        self.followers = [f"follower_{i}" for i in range(sc.N)]
+        self.possible_agents = self.leaders + self.followers
+        self._index = {a: i for i, a in enumerate(self.leaders)}
+        self._index.update({a: i for i, a in enumerate(self.followers)})
+        self.agents: list[str] = []
+        self._act_spaces = {a: self._action_space(a) for a in self.possible_agents}
+        self._obs_spaces = {a: self._observation_space(a) for a in self.possible_agents}
+        self._obs = self.sim.observe()
+        self.state_space = self._state_space()
+
+    # ------------------------------------------------------------------ spaces
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario the simulator runs."""
+        return self.sim.sc
+
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    def observation_space(self, agent: str) -> gymnasium.spaces.Dict:
+        """Per-learner state boxes (int64, bounds in the module docstring) plus ``action_mask``.
+
+        The same object at every call (built once per agent).
+        """
+        self._check_agent(agent)
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Discrete:
+        """``Discrete(P + 4)`` for a leader, ``Discrete(8 M)`` for a follower (spaces.py)."""
+        self._check_agent(agent)
+        return self._act_spaces[agent]
+
+    def _action_space(self, agent: str) -> gymnasium.spaces.Discrete:
+        if agent in self.leaders:
+            return gymnasium.spaces.Discrete(spaces.leader_action_count(self.n_placements))
+        return gymnasium.spaces.Discrete(spaces.follower_action_count(self.sim.M))
+
+    def _observation_space(self, agent: str) -> gymnasium.spaces.Dict:
+        sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
+        cell_L = (self.sim.Gc if sc.no_swarm else sc.G) - 1
+        cell_F = (self.sim.Gc if sc.no_swarm else sc.G * sc.l_over_q) - 1
+        pos_L = [(2 * M, cell_L), (N, M - 1)]
+        if agent in self.leaders:
+            level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
+            parts = {"er": [(M, level)], "ap": [(M, self.n_placements - 1)], "lt": pos_L}
+        else:
+            parts = {
+                "dc": pos_L,
+                "ft": [(2 * N, cell_F), (N, M - 1)],
+                "td": [(2 * C, 1), (N, M - 1)],
+            }
+        out: dict[str, gymnasium.spaces.Space] = {
+            key: _int_box(np.concatenate([np.full(n, hi, dtype=np.int64) for n, hi in segs]))
+            for key, segs in parts.items()
+        }
+        n_act = self._act_spaces[agent].n
+        out["action_mask"] = gymnasium.spaces.Box(0, 1, (n_act,), dtype=np.int8)
+        return gymnasium.spaces.Dict(out)
+
+    def _state_space(self) -> gymnasium.spaces.Box:
+        sc, sim = self.sim.sc, self.sim
+        level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
+        cell_L = (sim.Gc if sc.no_swarm else sc.G) - 1
+        highs = {
+            "t": [sc.T],
+            "energy": [sc.E_max] * sim.M,
+            "energy_level": [level] * sim.M,
+            "leader_cell": [cell_L] * (2 * sim.M),
+            "follower_cell": [sim.Gc - 1] * (2 * sim.N),
+            "leader_of": [sim.M - 1] * sim.N,
+            "placement_L": [self.n_placements - 1] * sim.M,
+            "omega_L": [1] * (sim.M * sim.C),
+            "omega_F": [1] * (sim.N * sim.C),
+            "cell_devices": [sim.K] * sim.Gc**2,
+            "cell_requests": [sim.K] * sim.Gc**2,
+        }
+        high = np.concatenate([np.asarray(highs[k], dtype=np.float64) for k in STATE_KEYS])
+        return gymnasium.spaces.Box(np.zeros_like(high), high, dtype=np.float64)
+
+    # ------------------------------------------------------------ observations
+    def _observations(self) -> dict[str, dict[str, NDArray]]:
+        obs = self._obs
+        lo, fo = spaces.leader_observations(obs), spaces.follower_observations(obs)
+        lm = spaces.leader_mask(obs)[0].astype(np.int8)
+        fm = spaces.follower_mask(obs)[0].astype(np.int8)
+        out: dict[str, dict[str, NDArray]] = {}
+        for i, agent in enumerate(self.leaders):
+            d = {k: np.array(lo[k][0, i], dtype=np.int64) for k in LEADER_KEYS}
+            d["action_mask"] = lm[i].copy()
+            out[agent] = d
+        for i, agent in enumerate(self.followers):
+            d = {k: np.array(fo[k][0, i], dtype=np.int64) for k in FOLLOWER_KEYS}
+            d["action_mask"] = fm[i].copy()
+            out[agent] = d
+        return out
+
+    def _infos(self, record: dict[str, NDArray] | None) -> dict[str, dict[str, Any]]:
+        """Per-agent infos: ``ee`` (the slot's E^effi, bit/J; 0 at reset) and ``t`` (slots played).
+
+        The keys are the same at reset and at every step.
+        """
+        ee = 0.0 if record is None else float(record["ee"][0])
+        info = {"ee": ee, "t": int(self.sim.t)}
+        return {agent: dict(info) for agent in self.agents}
+
+    def state(self) -> NDArray[np.float64]:
+        """Flat float64 global state: ``STATE_KEYS`` of the simulator's observation, flattened."""
+        obs = self._obs
+        return np.concatenate([np.asarray(obs[k][0], dtype=np.float64).ravel() for k in STATE_KEYS])
+
+    @property
+    def slot_record(self) -> dict[str, NDArray]:
+        """The last slot's record for this single environment (batch axis dropped; {} at reset)."""
+        return {k: np.array(v[0]) for k, v in self.sim.slot_record.items()}
+
+    # -------------------------------------------------------------- episodes
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, dict[str, NDArray]], dict[str, dict[str, Any]]]:
+        """Start an episode (re-seeded when ``seed`` is given); returns (observations, infos)."""
+        self._obs = self.sim.reset(seed=seed)
+        if seed is not None:
+            for i, agent in enumerate(self.possible_agents):
+                self.action_space(agent).seed(seed + i)
+        self.agents = list(self.possible_agents)
+        return self._observations(), self._infos(None)
+
+    def _action(self, agent: str, value: Any) -> int:
+        arr = np.asarray(value)
+        if arr.size != 1 or not (np.issubdtype(arr.dtype, np.integer) and arr.dtype != np.bool_):
+            raise ValueError(f"action of {agent!r} must be one integer, got {value!r}")
+        a = operator.index(arr.reshape(()).item())
+        n = self.action_space(agent).n
+        if not 0 <= a < n:
+            raise ValueError(f"action of {agent!r}={a} is outside its space [0, {n - 1}]")
+        return a
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Play one slot with every live agent's flat action; returns the PettingZoo 5-tuple."""
+        if not self.agents:
+            raise ValueError("the episode is over (or not started): call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions missing for agent(s) {missing}")
+        unknown = sorted(set(actions) - set(self.agents))
+        if unknown:
+            raise ValueError(f"actions given for unknown agent(s) {unknown}")
+        flat_L = np.array([[self._action(a, actions[a]) for a in self.leaders]], dtype=np.int64)
+        flat_F = np.array([[self._action(a, actions[a]) for a in self.followers]], dtype=np.int64)
+        sim_actions = {
+            **spaces.decode_leader(flat_L, self.n_placements),
+            **spaces.decode_follower(flat_F),
+        }
+        record = self.sim.step(sim_actions)
+        self._obs = self.sim.observe()
+        agents = self.agents
+        obs = self._observations()
+        ee = float(record["ee"][0])
+        rewards = dict.fromkeys(agents, ee)
+        infos = self._infos(record)
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, bool(self.sim.done))
+        if self.sim.done:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    # ------------------------------------------------------------- rendering
+    def render(self) -> NDArray[np.uint8]:
+        """(H, W, 3) uint8 picture of the current slot (render_mode "rgb_array")."""
+        if self.render_mode != "rgb_array":
+            raise ValueError(
+                f"render() needs render_mode='rgb_array' (this env has {self.render_mode!r})"
+            )
+        from rldc.envs.render import render_frame
+
+        return render_frame(self.sim, b=0)
+
+    def close(self) -> None:
+        """Nothing to release (figures are closed after each frame)."""
+        self.agents = []
+
+
+def random_actions(
+    env: RLDCParallelEnv, observations: dict[str, dict[str, NDArray]], rng: np.random.Generator
+) -> dict[str, int]:
+    """Random valid action per live agent, from each observation's ``action_mask``.
+
+    A leader first picks "return" or "stay" with equal chance (where both are allowed), then a
+    uniform placement or move; a follower picks uniformly among its valid flat actions (the
+    ``random`` baseline's reading of Algorithm 1's decision order).
+    """
+    out = {}
+    for agent in env.agents:
+        mask = np.asarray(observations[agent]["action_mask"]).astype(bool)
+        if agent in env.leaders:
+            P = env.n_placements
+            parts = [p for p in (np.flatnonzero(mask[:P]), P + np.flatnonzero(mask[P:])) if p.size]
+            valid = parts[int(rng.integers(len(parts)))] if parts else parts
+        else:
+            valid = np.flatnonzero(mask)
+        if len(valid) == 0:
+            raise ValueError(f"agent {agent!r} has no valid action")
+        out[agent] = int(rng.choice(valid))
+    return out
+
+
+def _int_box(high: NDArray[np.int64]) -> gymnasium.spaces.Box:
+    return gymnasium.spaces.Box(np.zeros_like(high), high, shape=high.shape, dtype=np.int64)

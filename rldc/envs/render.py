@@ -1,0 +1,131 @@
+"""One RGB frame of a simulator environment, drawn with matplotlib's Agg backend (no pyplot).
+
+The picture: the W x W region, large grid lines (dark) and small grid lines (light), the depot
+(black square), IoT devices coloured by this slot's request type (grey when not requesting),
+leaders (big markers) and followers (small markers) coloured by swarm with lines to their leader,
+returning leaders drawn hollow at the depot with a dashed line from where they left. The title
+holds the slots played and the slot's E^effi (bit/J).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+GREY = (0.78, 0.78, 0.78, 1.0)
+
+
+def _one_env(record: dict[str, Any], b: int) -> dict[str, NDArray]:
+    """A batched record (``ee`` of shape (B,)) -> environment ``b``'s; an unbatched one as is."""
+    if np.ndim(record["ee"]) == 0:
+        return {k: np.asarray(v) for k, v in record.items()}
+    return {k: np.asarray(v)[b] for k, v in record.items()}
+
+
+def render_frame(
+    sim: Any, b: int = 0, record: dict[str, Any] | None = None, size_px: int = 640
+) -> NDArray[np.uint8]:
+    """(H, W, 3) uint8 picture of environment ``b`` of ``sim`` (a ``Simulator``).
+
+    ``record`` is a slot record, batched (leading axis B) or one environment's; by default the
+    simulator's last record, or the positions after ``reset`` (no requests) when there is none.
+    """
+    if not 0 <= b < sim.B:
+        raise ValueError(f"b={b}: must be in [0, {sim.B - 1}]")
+    sc = sim.sc
+    if record is None and sim.slot_record:
+        record = sim.slot_record
+    rec = _one_env(record, b) if record else None
+    M, N, C, W = sc.M, sc.N, sc.C, sc.W
+    if rec is not None:
+        leader_xy = rec["leader_pos"]
+        follower_xy = rec["follower_pos"]
+        eps = rec["eps"].astype(bool)
+        requests = rec["requests"]
+        leader_of = rec["delta"].argmax(axis=0) if not sc.no_swarm else sim.leader_of[b]
+        ee = float(rec["ee"])
+    else:
+        leader_xy = sim.leader_xy()[b]
+        follower_xy = sim.follower_xy()[b]
+        eps = np.zeros(M, dtype=bool)
+        requests = np.full(sim.K, -1)
+        leader_of = sim.leader_of[b]
+        ee = 0.0
+    dev = sim.device_pos[b]
+
+    dpi = 100
+    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.06, 0.05, 0.9, 0.87))
+    pad = 0.03 * W
+    ax.set_xlim(-pad, W + pad)
+    ax.set_ylim(-pad, W + pad)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+
+    # Grids: small cells (light), large grids (dark), the region square.
+    small = np.arange(sim.Gc + 1) * sc.q
+    large = np.arange(sc.G + 1) * sc.l
+    for ticks, colour, width in ((small, "0.9", 0.4), (large, "0.55", 0.9)):
+        hi = ticks[-1]
+        segs = [((x, 0.0), (x, hi)) for x in ticks] + [((0.0, y), (hi, y)) for y in ticks]
+        ax.add_collection(LineCollection(segs, colors=colour, linewidths=width, zorder=1))
+    ax.plot([0, W, W, 0, 0], [0, 0, W, W, 0], color="black", linewidth=1.2, zorder=2)
+
+    # Devices by request type.
+    type_cmap = colormaps["tab10" if C <= 10 else "tab20"]
+    req = np.asarray(requests)
+    colours = np.tile(np.array(GREY), (len(dev), 1))
+    on = req >= 0
+    if on.any():
+        colours[on] = type_cmap(req[on] % type_cmap.N)
+    ax.scatter(dev[:, 0], dev[:, 1], s=4, c=colours, linewidths=0, zorder=3)
+
+    # Depot.
+    depot = np.asarray(sc.depot)
+    ax.scatter(*depot, s=110, marker="s", c="black", zorder=6)
+
+    # UAVs: followers linked to their leader (or to its last position when it is away).
+    swarm_cmap = colormaps["Set1"]
+    lc = np.array([swarm_cmap(i % swarm_cmap.N) for i in range(M)])
+    if sc.no_swarm:
+        f_col = np.tile(np.array((0.2, 0.2, 0.2, 1.0)), (N, 1))
+    else:
+        f_col = lc[leader_of]
+        links = np.stack([follower_xy, leader_xy[leader_of]], axis=1)
+        ax.add_collection(LineCollection(links, colors=f_col, linewidths=0.8, alpha=0.7, zorder=4))
+    ax.scatter(
+        follower_xy[:, 0], follower_xy[:, 1], s=30, marker="o", c=f_col, edgecolors="black",
+        linewidths=0.5, zorder=5,
+    )  # fmt: skip
+    here = ~eps
+    ax.scatter(
+        leader_xy[here, 0], leader_xy[here, 1], s=170, marker="^", c=lc[here],
+        edgecolors="black", linewidths=0.8, zorder=7,
+    )  # fmt: skip
+    if eps.any():
+        home = np.stack([leader_xy[eps], np.broadcast_to(depot, (int(eps.sum()), 2))], axis=1)
+        ax.add_collection(
+            LineCollection(home, colors=lc[eps], linewidths=1.0, linestyles="--", zorder=4)
+        )
+        ax.scatter(
+            np.full(int(eps.sum()), depot[0]), np.full(int(eps.sum()), depot[1] + 0.02 * W),
+            s=170, marker="^", facecolors="none", edgecolors=lc[eps], linewidths=1.8, zorder=8,
+        )  # fmt: skip
+
+    n_req = int(on.sum())
+    ax.set_title(
+        f"slot {sim.t}/{sc.T}   E$^{{effi}}$ = {ee:.4g} bit/J   requests {n_req}   "
+        f"returning {int(eps.sum())}",
+        fontsize=9,
+    )
+    canvas.draw()
+    img = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    fig.clear()
+    return img

@@ -1,0 +1,108 @@
+"""Render one episode of the PettingZoo env to PNG frames or a GIF.
+
+Examples:
+  python scripts/render_episode.py --out runs/frames --slots 50 --seed 3
+  python scripts/render_episode.py --out runs/ep.gif --set K=1000 --set v=30
+
+Frame 0 is the state after reset; frame i (1..slots) is drawn after slot i. A directory out path
+gets ``frame_0000.png`` ...; an out path ending in ``.gif`` gets one GIF.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from rldc.envs.pettingzoo import RLDCParallelEnv, random_actions
+from rldc.scenario import Scenario
+
+POLICIES = ("random",)
+
+
+def parse_overrides(items: list[str]) -> dict[str, object]:
+    """``["K=1000", "v=30"]`` -> ``{"K": 1000, "v": 30.0}``, typed by the Scenario field types."""
+    types = {f.name: getattr(f.type, "__name__", f.type) for f in fields(Scenario)}
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        if key not in types:
+            raise ValueError(f"--set {key}: unknown scenario parameter; known: {sorted(types)}")
+        kind = types[key]
+        try:
+            if kind == "bool":
+                low = raw.lower()
+                if low not in ("true", "false", "1", "0"):
+                    raise ValueError
+                out[key] = low in ("true", "1")
+            elif kind == "int":
+                out[key] = int(raw)
+            elif kind == "float":
+                out[key] = float(raw)
+            else:
+                out[key] = raw
+        except ValueError:
+            raise ValueError(f"--set {key}={raw!r}: expected a value of type {kind}") from None
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[Path]:
+    """Run the CLI; returns the paths written."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--out", required=True, help="output directory, or a file ending in .gif")
+    ap.add_argument("--slots", type=int, default=None, help="slots to play (default: T)")
+    ap.add_argument("--seed", type=int, default=0, help="episode and policy seed")
+    ap.add_argument("--policy", choices=POLICIES, default="random", help="action source")
+    ap.add_argument("--fps", type=float, default=4.0, help="GIF frames per second")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override"
+    )
+    args = ap.parse_args(argv)
+    try:
+        sc = Scenario.from_dict(parse_overrides(args.set))
+        env = RLDCParallelEnv(sc, render_mode="rgb_array", seed=args.seed)
+    except ValueError as e:
+        ap.error(str(e))
+    slots = sc.T if args.slots is None else args.slots
+    if not 1 <= slots <= sc.T:
+        ap.error(f"--slots={slots}: must be in [1, T={sc.T}] (raise T with --set T=...)")
+    if args.fps <= 0:
+        ap.error(f"--fps={args.fps}: must be > 0")
+
+    rng = np.random.default_rng(args.seed)
+    obs, _ = env.reset(seed=args.seed)
+    frames = [env.render()]
+    for _ in range(slots):
+        obs, *_ = env.step(random_actions(env, obs, rng))
+        frames.append(env.render())
+    env.close()
+
+    out = Path(args.out)
+    if out.suffix.lower() == ".gif":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(
+            out, save_all=True, append_images=images[1:], duration=int(1000 / args.fps), loop=0
+        )
+        written = [out]
+        print(f"wrote {out} ({len(frames)} frames, {slots} slots)")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for i, f in enumerate(frames):
+            path = out / f"frame_{i:04d}.png"
+            Image.fromarray(f).save(path)
+            written.append(path)
+        print(f"wrote {len(written)} frames to {out}/frame_0000.png ... {written[-1].name}")
+    return written
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
