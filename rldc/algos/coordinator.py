@@ -125,19 +125,32 @@ class Coordinator:
         self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, ap_reward)
         self.state_fn = state_fn
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
+        self._cache: tuple[dict, dict] | None = None
 
     # ------------------------------------------------------------------ episode
     def reset(self) -> None:
         """Start of an episode: clear per-episode reward bookkeeping."""
         self.ap.reset()
         self._pending = None
+        self._cache = None
 
     # -------------------------------------------------------------------- act
+    def _states(self, obs: dict[str, np.ndarray]) -> dict[str, NDArray]:
+        """Per-decision states of an observation, computed once (update's next states are the
+        next slot's states)."""
+        if not self.learners:
+            return {}
+        if self._cache is not None and self._cache[0] is obs:
+            return self._cache[1]
+        states = self.state_fn(obs, self.sim)
+        self._cache = (obs, states)
+        return states
+
     def act(
         self, obs: dict[str, np.ndarray], epsilon: float
     ) -> tuple[dict[str, NDArray[np.int64]], dict[str, NDArray]]:
         """Choose every decision for this slot. Returns (simulator actions, per-decision states)."""
-        states = self.state_fn(obs, self.sim) if self.learners else {}
+        states = self._states(obs)
         actions: dict[str, NDArray[np.int64]] = {}
         for d in DECISIONS:
             src = self.sources[d]
@@ -183,7 +196,7 @@ class Coordinator:
                 metrics[f"rewards/{d}"] = float(rew[d][active[d]].mean())
         if not self.learners:
             return metrics
-        next_states = self.state_fn(next_obs, sim)
+        next_states = self._states(next_obs)
         for d, learner in self.learners.items():
             if d == "ap" and self.ap.mode == "since_placement":
                 self._update_ap_deferred(

@@ -338,6 +338,8 @@ class TabularLearner:
 
     def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
         keys = self.keys(state)
+        if len(keys) == 1:
+            return self.q.act(keys[0], mask[0], epsilon)[None]
         return np.stack([self.q.act(k, m, epsilon) for k, m in zip(keys, mask)])
 
     def update(
@@ -351,12 +353,10 @@ class TabularLearner:
         done: bool,
     ) -> dict[str, float]:
         keys, next_keys = self.keys(state), self.keys(next_state)
-        errs = [
-            self.q.update(k, a, r, nk, nm, act, done)
-            for k, a, r, nk, nm, act in zip(keys, action, reward, next_keys, next_mask, active)
-        ]
-        td = np.concatenate(errs)[np.asarray(active).ravel()]
-        return {"td_abs": float(np.abs(td).mean())} if td.size else {}
+        for k, a, r, nk, nm, act in zip(keys, action, reward, next_keys, next_mask, active):
+            if act.any():
+                self.q.update(k, a, r, nk, nm, act, done)
+        return {}
 
     def size(self) -> int:
         return self.q.table_size()
