@@ -67,10 +67,8 @@ class RLDCTorchEnv(EnvBase):
         device: str | torch.device = "cpu",
     ):
         self.sim = Simulator(scenario, batch_size=batch_size, seed=seed)
-        if seed is not None:
-            self.sim.seed(
-                seed
-            )  # so the first reset() draws the episode Simulator(seed) starts with
+        if seed is not None:  # the first reset() draws the episode Simulator(seed) starts with
+            self.sim.seed(seed)
         super().__init__(device=device, batch_size=torch.Size([self.sim.B]))
         sc, B, M, N = self.sim.sc, self.sim.B, self.sim.M, self.sim.N
         self.scenario = sc
