@@ -146,12 +146,26 @@ def run_episode(
     return out
 
 
-def evaluate(sim: Simulator, coord: Coordinator, episodes: int) -> list[float]:
-    """Greedy (epsilon = 0, no learning) episodes on the evaluation seeds; their mean E^effi."""
-    return [
-        run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False)["ee_mean"]
-        for i in range(episodes)
-    ]
+def evaluate(
+    sim: Simulator, coord: Coordinator, episodes: int, rngs: dict[str, np.random.Generator]
+) -> list[float]:
+    """Greedy (epsilon = 0, no learning) episodes on the evaluation seeds; their mean E^effi.
+
+    The policy's generators (tie-breaking, fixed rules) are re-seeded per evaluation episode and
+    restored afterwards, so evaluation is reproducible and leaves training untouched.
+    """
+    saved = {k: r.bit_generator.state for k, r in rngs.items()}
+    values = []
+    try:
+        for i in range(episodes):
+            for j, r in enumerate(rngs.values()):
+                r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
+            res = run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False)
+            values.append(res["ee_mean"])
+    finally:
+        for k, r in rngs.items():
+            r.bit_generator.state = saved[k]
+    return values
 
 
 def ci95(values: list[float]) -> float:
@@ -206,15 +220,13 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         ckpt.set_torch_rng_state(payload["torch_rng"])
         state = payload["state"]
         resumed = True
-    logger = RunLogger(
-        out, purge_step=state["global_step"] if resumed else None, tensorboard=c["tensorboard"]
-    )
+    # On resume, events and CSV rows after the checkpoint (from the interrupted run) are dropped.
+    purge = state["global_step"] + 1 if resumed else None
+    logger = RunLogger(out, purge_step=purge, tensorboard=c["tensorboard"])
     if not resumed and c["tensorboard"]:
         custom_scalars_layout(logger, LAYOUT)
     enabled = {"auto": None, "on": True, "off": False}[c["progress"]]
-    progress = Progress(
-        tr["episodes"], enabled=enabled, desc="episode", units={"ee": "bit/J"}
-    )
+    progress = Progress(tr["episodes"], enabled=enabled, desc="episode", units={"ee": "bit/J"})
     progress.update(state["episode"])
     slots_per_episode = tr["slots"] * tr["batch_envs"]
     last_eval: list[float] = state.get("last_eval", [])
@@ -231,6 +243,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             "rngs": {k: ckpt.numpy_rng_state(r) for k, r in rngs.items()},
             "torch_rng": ckpt.torch_rng_state(),
         }
+        logger.flush()  # everything logged up to the checkpoint is on disk before it
         ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=_meta(c))
 
     t_mark = [t_start]
@@ -261,7 +274,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                 logger.scalars(step, scalars)
             if (episode + 1) % ev["every"] == 0 or episode + 1 == tr["episodes"]:
                 if ev["episodes"] > 0:
-                    last_eval = evaluate(sim, coord, ev["episodes"])
+                    last_eval = evaluate(sim, coord, ev["episodes"], rngs)
                     logger.scalars(step, {"eval/ee": float(np.mean(last_eval))})
                     state["eval_history"].append([episode + 1, float(np.mean(last_eval))])
             progress.update(1, ee=res["ee_mean"])
@@ -312,11 +325,11 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None) -> dict[str, 
         raise ckpt.CheckpointError(f"{run} holds no config.json or summary.json")
     data = json.loads(source.read_text())
     c = validate(data.get("config", data))
-    sim, coord, _ = build(c, resolve_device(c["device"]))
+    sim, coord, rngs = build(c, resolve_device(c["device"]))
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=_meta(c))
     coord.load_state_dict(payload["coordinator"])
     n = c["eval"]["episodes"] if episodes is None else episodes
-    values = evaluate(sim, coord, n)
+    values = evaluate(sim, coord, n, rngs)
     result = {
         "eval_ee_mean": float(np.mean(values)) if values else 0.0,
         "eval_ee_std": float(np.std(values)) if values else 0.0,

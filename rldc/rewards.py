@@ -61,7 +61,7 @@ def reward_td(rec: dict[str, np.ndarray], sc: Scenario, mode: str = "swarm") -> 
         tx = sc.p_F * rec["t_dele"].sum(axis=2)
         return _ratio(task_F + own_L, tx + e_F + own_eL)
     if mode == "printed":
-        # term[b,m,n,c] = (Task_F + delta Task_L) / (p_F T_dele + xi f^2 Task_F + delta xi f^2 Task_L)
+        # term[b,m,n,c] = (Task_F + d Task_L) / (p_F T_dele + xi f^2 Task_F + d xi f^2 Task_L)
         tx = sc.p_F * delta[..., None] * rec["t_dele"][:, None, :, :]  # (B, M, N, C)
         num = task_F[:, None, :, None] + (delta * task_L[:, :, None])[..., None]
         den = tx + e_F[:, None, :, None] + (delta * e_L[:, :, None])[..., None]

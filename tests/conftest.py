@@ -1,0 +1,40 @@
+"""Shared fixtures: a tiny-config composer (BenchMARL style) for the Hydra app."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import DictConfig
+
+import rldc.train  # noqa: F401  (registers the schemas and the output-path resolver)
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+REPO = Path(__file__).resolve().parent.parent
+
+TINY = [
+    "env=tiny",
+    "train.episodes=3",
+    "train.slots=10",
+    "eval.episodes=2",
+    "eval.every=2",
+    "progress=off",
+]
+
+
+@pytest.fixture
+def make_cfg() -> Callable[..., DictConfig]:
+    """compose(overrides) with Hydra's global state cleared around each call."""
+
+    def _compose(*overrides: str, tiny: bool = True) -> DictConfig:
+        GlobalHydra.instance().clear()
+        try:
+            with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+                return compose("config", overrides=[*(TINY if tiny else []), *overrides])
+        finally:
+            GlobalHydra.instance().clear()
+
+    return _compose
