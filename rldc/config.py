@@ -54,6 +54,7 @@ class TabularConfig(LearnerConfig):
     kind: str = "tabular"
     beta: float = 0.1  # learning rate (eq. 25)
     q_over: str = "independent"  # or "joint" where the joint action space is <= 1e4
+    state: str = "printed"  # the paper's states, or "local" (rldc/learners/encoders.py)
 
 
 @dataclass
@@ -186,6 +187,8 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
             _fail("learner.beta", lr["beta"], "in (0, 1]")
         if lr["q_over"] not in ("independent", "joint"):
             _fail("learner.q_over", lr["q_over"], "independent or joint")
+        if lr["state"] not in ("printed", "local"):
+            _fail("learner.state", lr["state"], "printed or local")
     else:
         if not lr["hidden"] or any(int(h) < 1 for h in lr["hidden"]):
             _fail("learner.hidden", lr["hidden"], "a non-empty list of integers >= 1")

@@ -76,6 +76,7 @@ def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: st
     """A factory building one learner per learned decision of the configured kind."""
     lr = c["learner"]
     if lr["kind"] == "tabular":
+        from rldc.learners.encoders import STATE_FNS
         from rldc.learners.tabular import TabularLearner
 
         def tabular(decision: Decision, sim: Simulator):
@@ -84,6 +85,7 @@ def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: st
                 q_over=lr["q_over"], rng=rng,
             )  # fmt: skip
 
+        tabular.state_fn = STATE_FNS[lr["state"]]
         return tabular
     from rldc.learners.deep import make_dqn_factory
 
@@ -247,6 +249,11 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=_meta(c))
 
     t_mark = [t_start]
+    if not resumed and ev["episodes"] > 0 and coord.learners:
+        # The untrained policy (zero tables: random tie-breaking) as the curve's starting point.
+        start = evaluate(sim, coord, ev["episodes"], rngs)
+        logger.scalars(0, {"eval/ee": float(np.mean(start))})
+        state["eval_history"].append([0, float(np.mean(start))])
     try:
         for episode in range(state["episode"], tr["episodes"]):
             epsilon = epsilon_at(c["learner"], episode)

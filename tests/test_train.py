@@ -85,7 +85,7 @@ def test_tensorboard_and_csv_and_summary(make_cfg, tmp_path: Path) -> None:
         [v for _, v in tb], [v for _, v in csv["charts/ee_episode"]], rtol=1e-6
     )
     # eval/ee at episodes 2 and 4; the summary's mean is the last evaluation
-    assert [s for s, _ in csv["eval/ee"]] == [20, 40]
+    assert [s for s, _ in csv["eval/ee"]] == [0, 20, 40]  # 0: the untrained policy
     assert summary["eval_ee_mean"] == pytest.approx(csv["eval/ee"][-1][1])
     assert summary["eval_ee_mean"] == pytest.approx(np.mean(summary["eval_ee"]))
     assert summary["train_slots"] == 40 and summary["eval_episodes"] == 2

@@ -17,8 +17,8 @@ from numpy.typing import NDArray
 
 from rldc import rewards as R
 from rldc.algos.rules import RULES
-from rldc.envs import spaces
 from rldc.envs.simulator import Simulator
+from rldc.learners.encoders import printed_states
 
 LEADER_DECISIONS = ("er", "ap", "lt")
 FOLLOWER_DECISIONS = ("dc", "ft", "td")
@@ -76,11 +76,6 @@ class Learner(Protocol):
 LearnerFactory = Callable[[Decision, Simulator], Learner]
 
 
-def decision_states(obs: dict[str, np.ndarray], sim: Simulator | None = None) -> dict[str, NDArray]:
-    """Per-decision states (B, agents, d) as printed in the paper (spaces.py)."""
-    return {**spaces.leader_observations(obs), **spaces.follower_observations(obs)}
-
-
 class Coordinator:
     """Runs one slot of Algorithm 1 for B environments: act, then update every learner."""
 
@@ -93,9 +88,7 @@ class Coordinator:
         rng: np.random.Generator,
         ap_reward: str = "cumulative",
         td_reward: str = "swarm",
-        state_fn: Callable[
-            [dict[str, np.ndarray], Simulator], dict[str, NDArray]
-        ] = decision_states,
+        state_fn: Callable[[dict[str, np.ndarray], Simulator], dict[str, NDArray]] = printed_states,
     ) -> None:
         unknown = sorted(set(sources) - set(DECISIONS))
         if unknown:
