@@ -177,7 +177,9 @@ def reference_slot(
         min_t_dele = [math.inf] * M
         for n in range(N):
             m = leader_of[n]
-            h = math.hypot(follower_pos[n][0] - leader_pos[m][0], follower_pos[n][1] - leader_pos[m][1])
+            h = math.hypot(
+                follower_pos[n][0] - leader_pos[m][0], follower_pos[n][1] - leader_pos[m][1]
+            )
             snr = sc.p_F * _air_gain(sc, h, sc.H_L - sc.H_F) / noise
             r_mn = sc.B * math.log2(1.0 + snr)
             for c in range(C):
