@@ -129,6 +129,14 @@ class Scenario:
         _at_least("T", self.T, 1)
         _at_least("shift_every", self.shift_every, 1)
         _at_least("n_hotspots", self.n_hotspots, 1)
+        floats = ("W", "q", "H_L", "H_F", "v", "tau", "B", "f_c", "N0_dbm_hz", "p_I", "p_F", "p_L",
+                  "los_a", "los_b", "eta_los_db", "eta_nlos_db", "kappa", "f_L", "f_F", "xi",
+                  "P0", "Pi", "U_tip", "v0", "d0", "rho", "s", "A", "E_max", "E_unit",
+                  "p_request", "zipf_s", "hotspot_sigma")  # fmt: skip
+        for name in floats:
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int | float):
+                raise ValueError(f"{name}={val!r}: must be a number")
         positive = (
             "W", "q", "H_L", "H_F", "v", "tau", "B", "f_c", "p_I", "p_F", "kappa", "f_L", "f_F",
             "xi", "U_tip", "v0", "rho", "s", "A", "E_max", "E_unit", "hotspot_sigma",
