@@ -362,7 +362,28 @@ class TabularLearner:
         return self.q.table_size()
 
     def state_dict(self) -> dict:
-        return self.q.state_dict()
+        """The tables packed per agent as (keys (n, key bytes) uint8, Q (n, A) float64) arrays:
+        exact, and far smaller to pickle than a dict of many small arrays."""
+        d = self.q.state_dict()
+        d["tables"] = [_pack(t) for t in d["tables"]]
+        return d
 
     def load_state_dict(self, d: dict) -> None:
+        d = dict(d)
+        d["tables"] = [_unpack(t) for t in d["tables"]]
         self.q.load_state_dict(d)
+
+
+def _pack(table: dict[bytes, np.ndarray]) -> dict[str, np.ndarray]:
+    if not table:
+        return {"keys": np.zeros((0, 0), np.uint8), "q": np.zeros((0, 0))}
+    keys = list(table)
+    width = len(keys[0])
+    return {
+        "keys": np.frombuffer(b"".join(keys), dtype=np.uint8).reshape(len(keys), width),
+        "q": np.stack([table[k] for k in keys]),
+    }
+
+
+def _unpack(packed: dict[str, np.ndarray]) -> dict[bytes, np.ndarray]:
+    return {k.tobytes(): q.copy() for k, q in zip(packed["keys"], packed["q"])}
