@@ -74,6 +74,7 @@ class DQNLearnerConfig(LearnerConfig):
     reward_scale: float = 1.0
     storage: str = "memory"
     view: int = 2  # egocentric map radius, in the decision's own cells (features.py)
+    reward_norm: str = "rms"  # per-decision running-RMS reward scaling, or "none"
 
 
 @dataclass
@@ -203,8 +204,12 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
                 lr["buffer_size"],
                 f">= learner.batch_size={lr['batch_size']}",
             )
-        if lr["warmup"] < 0:
-            _fail("learner.warmup", lr["warmup"], "an integer >= 0")
+        if not 0 <= lr["warmup"] <= lr["buffer_size"]:
+            _fail(
+                "learner.warmup", lr["warmup"], f"in [0, learner.buffer_size={lr['buffer_size']}]"
+            )
+        if lr["reward_norm"] not in ("rms", "none"):
+            _fail("learner.reward_norm", lr["reward_norm"], "rms or none")
         if not lr["utd"] > 0:
             _fail("learner.utd", lr["utd"], "> 0")
         if not 0.0 < lr["target_tau"] <= 1.0:

@@ -193,7 +193,7 @@ LAYOUT = {
     "rldc": {
         "energy efficiency (bit/J)": ["charts/ee_episode", "eval/ee"],
         "rewards": ["rewards/.*"],
-        "learners": ["tables/.*", "losses/.*", "q/.*"],
+        "learners": ["tables/.*", "losses/.*", "q/.*", "grad_norm/.*", "replay/.*"],
     }
 }
 
@@ -276,8 +276,12 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                     "charts/epsilon": epsilon,
                     "charts/sps": slots_per_episode / dt,
                     **res["rewards"],
-                    **{f"tables/{d}": n for d, n in coord.table_sizes().items()},
                 }
+                sizes = coord.table_sizes()
+                if c["learner"]["kind"] == "tabular":
+                    scalars.update({f"tables/{d}": n for d, n in sizes.items()})
+                elif sizes:
+                    scalars["charts/replay_size"] = sum(sizes.values())
                 logger.scalars(step, scalars)
             if (episode + 1) % ev["every"] == 0 or episode + 1 == tr["episodes"]:
                 if ev["episodes"] > 0:

@@ -192,28 +192,34 @@ class Coordinator:
         next_states = self._states(next_obs)
         for d, learner in self.learners.items():
             if d == "ap" and self.ap.mode == "since_placement":
-                self._update_ap_deferred(
-                    learner, states, obs, executed, rew["ap"], next_states, next_obs, done
+                metrics.update(
+                    self._update_ap_deferred(
+                        learner, states, obs, executed, rew["ap"], next_states, next_obs, done
+                    )
                 )
                 continue
             if not active[d].any():
                 continue
-            learner.update(
-                states[d],
-                executed[d],
-                rew[d],
-                next_states[d],
-                next_obs[f"mask_{d}"],
-                active[d],
-                done,
+            metrics.update(
+                learner.update(
+                    states[d],
+                    executed[d],
+                    rew[d],
+                    next_states[d],
+                    next_obs[f"mask_{d}"],
+                    active[d],
+                    done,
+                )
+                or {}
             )
         return metrics
 
     def _update_ap_deferred(
         self, learner, states, obs, executed, reward, next_states, next_obs, done
-    ):
+    ) -> dict[str, float]:
         """since_placement: a placement is rewarded, with the tasks computed under it, at the
         leader's next return (the next AP decision) or at the end of the episode."""
+        metrics: dict[str, float] = {}
         eps = executed["er"].astype(bool)
         if self._pending is None:
             self._pending = {
@@ -224,23 +230,30 @@ class Coordinator:
         pend = self._pending
         due = pend["valid"] & eps
         if due.any():
-            learner.update(
-                pend["state"], pend["action"], reward, states["ap"], obs["mask_ap"], due, False
+            metrics.update(
+                learner.update(
+                    pend["state"], pend["action"], reward, states["ap"], obs["mask_ap"], due, False
+                )
+                or {}
             )
         pend["state"][eps] = states["ap"][eps]
         pend["action"][eps] = executed["ap"][eps]
         pend["valid"] |= eps
         if done and pend["valid"].any():
             final = np.where(eps, 0.0, reward)  # a placement made in the last slot earned nothing
-            learner.update(
-                pend["state"],
-                pend["action"],
-                final,
-                next_states["ap"],
-                next_obs["mask_ap"],
-                pend["valid"],
-                False,
+            metrics.update(
+                learner.update(
+                    pend["state"],
+                    pend["action"],
+                    final,
+                    next_states["ap"],
+                    next_obs["mask_ap"],
+                    pend["valid"],
+                    False,
+                )
+                or {}
             )
+        return metrics
 
     # ------------------------------------------------------------ persistence
     def table_sizes(self) -> dict[str, int]:
