@@ -41,7 +41,7 @@ hydra:
       override_dirname:
         kv_sep: "="
         item_sep: ","
-        exclude_keys: [train.resume, progress, hydra.launcher.n_jobs]
+        exclude_keys: [train.resume, progress, name, hydra.launcher.n_jobs]
   run:
     dir: runs/${name}/${rldc_dirname:${hydra.job.override_dirname}}
   sweep:

@@ -93,7 +93,8 @@ def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: st
 
 
 def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinator, dict]:
-    """Simulator and coordinator of a validated plain config, plus the RNGs to checkpoint."""
+    """Training simulator (B = train.batch_envs) and coordinator of a validated plain config,
+    plus the RNGs to checkpoint."""
     sc = scenario_from_cfg(c)
     sim = Simulator(sc, batch_size=c["train"]["batch_envs"], seed=train_seed(c["seed"], 0))
     rngs = {
@@ -209,6 +210,9 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
 
         torch.set_num_threads(c["threads"])
     sim, coord, rngs = build(c, device)
+    # Evaluation always runs single environments on the evaluation seeds, whatever train.batch_envs.
+    esim = Simulator(sim.sc, batch_size=1, seed=0)
+    ecoord = coord.on(esim)
     tr, ev = c["train"], c["eval"]
     write_json_atomic(out / "config.json", c)
     state = {"episode": 0, "global_step": 0, "wall_s": 0.0, "eval_history": []}
@@ -251,7 +255,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     t_mark = [t_start]
     if not resumed and ev["episodes"] > 0 and coord.learners:
         # The untrained policy (zero tables: random tie-breaking) as the curve's starting point.
-        start = evaluate(sim, coord, ev["episodes"], rngs)
+        start = evaluate(esim, ecoord, ev["episodes"], rngs)
         logger.scalars(0, {"eval/ee": float(np.mean(start))})
         state["eval_history"].append([0, float(np.mean(start))])
     try:
@@ -285,7 +289,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                 logger.scalars(step, scalars)
             if (episode + 1) % ev["every"] == 0 or episode + 1 == tr["episodes"]:
                 if ev["episodes"] > 0:
-                    last_eval = evaluate(sim, coord, ev["episodes"], rngs)
+                    last_eval = evaluate(esim, ecoord, ev["episodes"], rngs)
                     logger.scalars(step, {"eval/ee": float(np.mean(last_eval))})
                     state["eval_history"].append([episode + 1, float(np.mean(last_eval))])
             progress.update(1, ee=res["ee_mean"])
@@ -337,6 +341,8 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None) -> dict[str, 
     data = json.loads(source.read_text())
     c = validate(data.get("config", data))
     sim, coord, rngs = build(c, resolve_device(c["device"]))
+    sim = Simulator(sim.sc, batch_size=1, seed=0)
+    coord = coord.on(sim)
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=_meta(c))
     coord.load_state_dict(payload["coordinator"])
     n = c["eval"]["episodes"] if episodes is None else episodes

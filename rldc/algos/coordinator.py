@@ -8,6 +8,8 @@ this one class, not new loops.
 
 from __future__ import annotations
 
+import copy
+
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -119,6 +121,16 @@ class Coordinator:
         self.state_fn = state_fn
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
         self._cache: tuple[dict, dict] | None = None
+
+    def on(self, sim: Simulator) -> Coordinator:
+        """The same policy (shared learners and rules RNG) acting on another simulator of the
+        same scenario, e.g. a B = 1 evaluation simulator."""
+        other = copy.copy(self)
+        other.sim = sim
+        other.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, self.ap.mode)
+        other._pending = None
+        other._cache = None
+        return other
 
     # ------------------------------------------------------------------ episode
     def reset(self) -> None:
