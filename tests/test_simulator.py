@@ -827,13 +827,6 @@ def test_stuck_leaders_stay():
 
 
 # --------------------------------------------------------------------------- batteries
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG simulator.py Simulator.__init__ E_slot_max: the one-slot bound uses "
-    "P(v) min(l/v, tau) + P(0) (tau - t_fly), but a move costs P(v) l / v (and a blocked leader "
-    "P(0) tau); at v = 5 m/s (l/v = 60 s > tau) a leader let stay one more slot then spends "
-    "more on the way home than it has left (and is silently recharged)",
-)
 def test_leader_never_spends_more_than_its_battery_at_low_speed():
     sc = Scenario(v=5.0)
     sim = Simulator(sc, batch_size=1, seed=0)
@@ -841,10 +834,16 @@ def test_leader_never_spends_more_than_its_battery_at_low_speed():
     sim._update_masks()
     p5 = power(5.0)
     d = math.dist(((3 + 0.5) * 300, (6 + 0.5) * 300), (1250.0, 0.0))
-    e_slot = p5 * 30.0 + XI * F_L**2 * F_L * TAU  # what the simulator budgets for one slot
+    # One slot's budget: a full move (P(v) l/v = 60 s of flight at 5 m/s) or a slot of hovering
+    e_slot = max(p5 * 300.0 / 5.0, power(0.0) * TAU) + XI * F_L**2 * F_L * TAU
     sim.energy = np.array([[e_slot + p5 * (d + 300) / 5.0 + 1.0, E_MAX, E_MAX]])
     sim._update_masks()
     assert sim.masks["mask_er"][0, 0, 0]  # still allowed to stay one more slot
+    sim.energy = sim.energy - 2.0
+    sim._update_masks()
+    assert not sim.masks["mask_er"][0, 0, 0]  # 1 J short of the budget: forced home
+    sim.energy = sim.energy + 2.0
+    sim._update_masks()
     a = {
         "er": np.zeros((1, 3), np.int64),
         "ap": np.zeros((1, 3), np.int64),

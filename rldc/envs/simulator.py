@@ -15,27 +15,38 @@ Actions (integer arrays, leading batch axis):
   ``td (B,N)``  1 = delegate every requested type the follower lacks to its leader.
 A masked action is refused (the agent stays / keeps its leader) and counted in ``refused``.
 
-How it is kept fast at small B, where numpy's per-call overhead is the cost:
+How it is kept fast (at small B the cost is numpy's per-call overhead, so the step keeps the
+number of numpy calls low; every trick below gives the same numbers as the direct formulas):
   * Positions are flat cell "keys" on one agent axis, leaders then followers (A = M + N). In swarm
     mode a leader's key is its large grid (x * G + y) and a follower's key is ``S_L + leader * L^2
     + offset`` (offset x * L + y, S_L = G^2), so one occupancy map, one neighbour table and one
     conflict resolution serve leaders and followers alike; in ``no_swarm`` mode every UAV's key is
     its small cell on the Gc x Gc lattice.
-  * Whatever depends only on a cell is tabulated per scenario in ``_build_tables`` by calling the
+  * What depends only on a cell is tabulated per scenario in ``_build_tables`` by calling the
     physics functions once on every cell: leader positions, depot distances, the forced-return
-    threshold and E^ret; follower positions and the eq. (2) follower -> leader rate, which depends
-    only on the leader's grid and the follower's offset; E^pro_L and T^Lhov of the three leader
-    outcomes (stay, move, return). Per-device powers are cached per episode in ``set_devices``.
+    threshold and E^ret; follower positions and the eq. (2) follower -> leader rate (a function of
+    the leader's grid and the follower's offset); E^pro_L and T^Lhov of the three leader outcomes
+    (stay, move, return); the physical follower flight (eq. 8) per step (dx, dy). Per-device
+    received powers are cached per episode in ``set_devices``.
   * ``refresh`` caches, with the masks, what the next ``step`` reads: every agent's four
     neighbour keys and the "raw" move mask (legal and free; the published mask differs only for
     stuck agents, which get an all-true mask and stay whatever they pick).
-  * For booleans ``a > b`` is ``a & ~b`` in one call; it is used in the hot path.
+  * Conflicts: one scatter of the lowest claimant per cell (``_lost_claims``) for all the claims
+    of a slot (leader grids, DC arrivals, FT moves); it is redone for FT only in the rare case
+    where constraint (10) refuses an arrival that an FT move lost to.
+  * Zipf types are drawn with a branch-free table (``_zipf_rank``) instead of a binary search.
+  * Cases that are often absent from a slot get their code only when present: leader returns
+    (eps), delegations, requests lost to the hover time, swarms about to be emptied.
+  * numpy call costs: ``take`` for row gathers, flat indices instead of (batch, index) pairs,
+    template copies instead of np.ones/np.full, 0-d array constants instead of Python scalars
+    (which cost a ufunc call about as much again), ``a > b`` for ``a & ~b`` on booleans.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,8 +61,8 @@ IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 FloatArray = NDArray[np.float64]
 
-_ER_ROWS = np.array([[True, True], [False, True]])  # mask_er row per "forced": it may not stay
 _PACK = ("er", "ap", "dc", "td", "lt", "ft")  # internal action order: LT and FT side by side
+_MINUS1 = np.array(-1)
 
 
 def placement_table(C: int, S: int) -> BoolArray:
@@ -91,15 +102,15 @@ class Simulator:
         self.B = batch_size
         sc = self.sc
         self.M, self.N, self.K, self.C = sc.M, sc.N, sc.K, sc.C
-        B, M, N = self.B, self.M, self.N
+        M, N = self.M, self.N
         A = M + N
         self._b = np.arange(batch_size)[:, None]  # batch index for fancy indexing (B, 1)
-        self._b3 = self._b[:, :, None]
         self._neighbours: dict[int, IntArray] = {}
         self._action_n = {
             "er": 2, "ap": math.comb(sc.C, sc.S_L), "lt": 4, "dc": self.M, "ft": 4, "td": 2
         }  # fmt: skip
         self._action_shapes = [(k, (batch_size, getattr(self, w))) for k, w in ACTION_KEYS.items()]
+        self._pack_shapes = [(batch_size, getattr(self, ACTION_KEYS[k])) for k in _PACK]
         self._pack_sizes = np.concatenate(
             [np.full(getattr(self, ACTION_KEYS[k]), self._action_n[k]) for k in _PACK]
         )[None].astype(np.uint64)
@@ -118,13 +129,14 @@ class Simulator:
         pop = ranks**-sc.zipf_s
         self.zipf_cdf = np.cumsum(pop / pop.sum())
         self.zipf_cdf[-1] = 1.0
-        # One leader slot, upper bound: fly one move, hover the rest, compute at full rate.
+        self._zipf_bins = _rank_bins(self.zipf_cdf)
+        # One leader slot, upper bound: a full move (P(v) l / v, even when l / v > tau) or a whole
+        # slot of hovering (a blocked leader), whichever costs more, plus computing at full rate.
         self._leader_move = sc.q if sc.no_swarm else sc.l
         self._ret_factor = 2.0 if sc.return_round_trip else 1.0
-        t_fly = min(self._leader_move / sc.v, sc.tau)
+        t_fly = self._leader_move / sc.v
         self.E_slot_max = (
-            self.P_fly * t_fly
-            + self.P_hover * (sc.tau - t_fly)
+            max(self.P_fly * t_fly + self.P_hover * max(0.0, sc.tau - t_fly), self.P_hover * sc.tau)
             + sc.xi * sc.f_L**2 * sc.f_L * sc.tau
         )
         far = math.hypot(sc.W / 2.0, sc.W)
@@ -140,8 +152,6 @@ class Simulator:
         self._iaA = (self._b * A + np.arange(A)[None]) * 4  # into (B, A, 4)
         self._iaNM = (self._b * N + self._iN) * M  # into (B, N, M)
         self._bM = self._b * M
-        self._neg_A = -1 - np.arange(A)  # unique keys that never conflict
-        self._neg_N = -1 - np.arange(N)
         self._arM3 = np.arange(M)[None, :, None]
         self.seed(seed)
         self.reset()
@@ -171,7 +181,7 @@ class Simulator:
             0.0,
             physics.propulsion_energy(dist, self._thov_L_tab, self.P_fly, self.P_hover, sc.v),
         )
-        self._cellmap0 = np.full((B, self.Gc**2 + 1), -1, dtype=np.int64)  # server per cell
+        self._cellmap0 = np.full(B * (self.Gc**2 + 1), -1, dtype=np.int64)  # server per cell
         if sc.no_swarm:
             self._nb_all = self._neighbour_table(side)
             self._fxy_tab = self._lxy_tab  # follower_xy(): small-cell centres
@@ -184,10 +194,11 @@ class Simulator:
                 [self._neighbour_table(side), np.where(nb_o >= 0, nb_o + swarm_base, -1)]
             )
             # Follower key -> offset (x, y) and offset index (rows below S_L are leader keys).
-            self._off_of_key = np.concatenate([np.zeros((S_L, 2), np.int64), _cell_xy(L)[np.tile(
-                np.arange(L2), M)]])  # fmt: skip
-            self._okey_of_key = np.concatenate([np.zeros(S_L, np.int64), np.tile(np.arange(L2), M)])
+            offset = np.concatenate([np.zeros(S_L, np.int64), np.tile(np.arange(L2), M)])
+            self._okey_of_key = offset
+            self._off_of_key = _cell_xy(L)[offset]
             self._dc_base = S_L + np.arange(M) * L2  # key of offset 0 in each swarm
+            self._dck_tab = self._dc_base + np.arange(L2)[:, None]  # (L2, M): offset in each swarm
             # Tables over gk = leader grid * L^2 + offset: follower_cell(), follower_xy() and the
             # eq. (2) rate to the leader (free space, noise only).
             fc = np.repeat(self._xy_L, L2, axis=0) * L + np.tile(_cell_xy(L), (S_L, 1))
@@ -201,9 +212,47 @@ class Simulator:
             self._rmn_tab = physics.shannon_rate(
                 sc.B, physics.sinr(sc.p_F * physics.db_to_gain(pl), 0.0, sc.noise_w)
             )
+        # Physical follower motion (eq. 8): the flight distance, hover_time and E^pro_F depend only
+        # on the step (dx, dy) between the old and the new small cell. A cell's "wide" index
+        # x * W2 + y, W2 = 2 Gc - 1, makes new - old + (Gc - 1)(W2 + 1) the step's table index.
+        W2 = 2 * self.Gc - 1
+        xy = self._fc_tab if not sc.no_swarm else self._xy_L
+        self._wide_tab = xy[:, 0] * W2 + xy[:, 1]
+        self._wide_off_tab = self._wide_tab + (self.Gc - 1) * (W2 + 1)
+        step_xy = (_cell_xy(W2) - (self.Gc - 1)) * sc.q
+        self._fdist_tab = np.hypot(step_xy[:, 0], step_xy[:, 1])
+        self._fthov_tab = physics.hover_time(self._fdist_tab, sc.v, sc.tau)
+        self._fepro_tab = physics.propulsion_energy(
+            self._fdist_tab, self._fthov_tab, self.P_fly, self.P_hover, sc.v
+        )
+        # Templates copied each slot (np.ones/np.full cost more than a copy). Rows of the flat
+        # (B, X) maps are X apart; a neighbour key -1 plus a row offset lands on a sentinel.
         n_keys = len(self._nb_all)
-        self._free0 = np.ones((B, n_keys + 1), dtype=bool)  # occupancy template
-        self._free0[:, -1] = False  # sentinel: the neighbour index -1 (off the lattice) hits it
+        self._claim0 = np.full(B * (n_keys + 1), np.iinfo(np.int64).max)  # see _lost_claims
+        self._claim_idx: dict[int, IntArray] = {}
+        self._free0 = np.ones((B, n_keys + 1), dtype=bool)  # occupancy of every key
+        self._free0[:, -1] = False  # sentinel: what the neighbour index -1 (off the lattice) hits
+        self._boff_free = self._b * (n_keys + 1)
+        self._boff_map = self._b * (self.Gc**2 + 1)
+        self._boff_C = self._b * sc.C
+        self._er0 = np.ones((B, M, 2), dtype=bool)
+        self._ap0 = np.ones((B, M, len(self.placements)), dtype=bool)
+        self._td0 = np.ones((B, N, 2), dtype=bool)
+        if sc.no_swarm:
+            self._td0[..., 1] = False
+        self._inf_srv = np.full(B * self._n_srv, np.inf)
+        self._zeros_B = np.zeros(B, dtype=np.int64)
+        # Constants of the hot path as 0-d arrays: a Python scalar operand costs a ufunc about as
+        # much again (dtype resolution); the values and results are the same float64 / int64.
+        self._k = SimpleNamespace(**{
+            k: np.array(v) for k, v in dict(
+                kappa=sc.kappa, f_F=sc.f_F, f_L=sc.f_L, p_F=sc.p_F, p_request=sc.p_request,
+                noise_w=sc.noise_w, bandwidth=sc.B, zero=0.0, minus1=-1, n_keys=n_keys, C=sc.C,
+                A=M + N, L2=self.L**2, u32_zero=np.uint32(0),
+            ).items()
+        })  # fmt: skip
+        self._inf_M = np.full(B * M, np.inf)
+        self._neg1_M = np.full(B * M, -1)
 
     # ------------------------------------------------------------------ set-up
     def seed(self, seed: int | None) -> None:
@@ -310,7 +359,7 @@ class Simulator:
     def observe(self) -> dict[str, np.ndarray]:
         """The state s(t) every learner reads, plus the action masks of this slot (all (B, ...))."""
         return {
-            "t": np.full(self.B, self.t, dtype=np.int64),
+            "t": self._zeros_B + self.t,
             "energy_level": self.energy_level(),
             "energy": self.energy,
             "leader_cell": self.leader_cell,
@@ -351,49 +400,50 @@ class Simulator:
     def _set_positions(self, key: IntArray, lo: IntArray) -> None:
         """Cache the agent keys (B, A) and what follows from them."""
         self._key = key
+        self._lo2 = self._bM + lo  # flat (env, leader) of each follower
         if not self.sc.no_swarm:
-            self._okey = self._okey_of_key[key[:, self.M :]]
-            self._gk = key[:, : self.M][self._b, lo] * self.L**2 + self._okey  # (grid, offset)
-            self._flat_lo = (self._bM + lo).ravel()
-            self._size = np.bincount(self._flat_lo, minlength=self.B * self.M)  # swarm sizes
+            M = self.M
+            self._flat_lo = self._lo2.ravel()
+            self._okey = self._okey_of_key[key[:, M:]]
+            self._gk = (key[:, :M] * self._k.L2).ravel()[self._lo2] + self._okey  # (grid, offset)
+            self._size = np.bincount(self._flat_lo, minlength=self.B * M)  # swarm sizes
         self._synced = (self.leader_cell, self.follower_off, self.leader_of)
 
     def _update_masks_cached(self) -> None:
         """Masks of the coming slot from the cached keys (conflicts are resolved in step)."""
-        B, M, N, b = self.B, self.M, self.N, self._b
+        B, M, N = self.B, self.M, self.N
         key = self._key
         lkey = key[:, :M]
         forced = self.energy < self._need_tab[lkey]  # _forced_return()
         self._forced = forced
-        self._d_ret = self._dret_tab[lkey]
-        free = self._free0.copy()
-        free[b, key] = False
-        self._nbr = self._nb_all[key]  # (B, A, 4) neighbour keys, -1 off the lattice
-        self._raw, mask = self._move_mask(free, self._nbr)
+        free = self._free0.copy().ravel()  # flat (B, keys + 1) occupancy
+        free[key if B == 1 else key + self._boff_free] = False
+        self._nbr = self._nb_all.take(key, axis=0)  # (B, A, 4) neighbour keys, -1 off the lattice
+        self._raw, mask = self._move_mask(free, self._nbr)  # (B, A, 4)
         lt, ft = mask[:, :M], mask[:, M:]
         if B > 1:  # publish C-contiguous masks
             lt, ft = lt.copy(), ft.copy()
         if self.sc.no_swarm:
             dc = np.zeros((B, N, M), dtype=bool)
             dc.ravel()[self._iaNM + self.leader_of] = True
-            td = np.zeros((B, N, 2), dtype=bool)
-            td[..., 0] = True
         else:
             # DC: the same offset must be free in the new swarm, and constraint (10) keeps a
             # swarm's last follower.
-            self._dck = self._dc_base + self._okey[..., None]  # (B, N, M) target keys
-            can_leave = (self._size >= 2)[self._flat_lo].reshape(B, N, 1)
-            dc = free[self._b3, self._dck] & can_leave
-            dc.ravel()[self._iaNM + self.leader_of] = True
-            td = np.ones((B, N, 2), dtype=bool)
-        self._mask = mask
+            dck = self._dck = self._dck_tab.take(self._okey, axis=0)  # (B, N, M) target keys
+            dc = free[dck if B == 1 else dck + self._boff_free[..., None]]
+            if (self._size < 2).any():  # a follower alone in its swarm may not leave
+                dc &= (self._size >= 2)[self._lo2][..., None]
+            dc.ravel()[self._iaNM + self.leader_of] = True  # staying is always allowed
+        er = self._er0.copy()
+        er[..., 0] = ~forced
+        self._mask, self._mask_dc = mask, dc
         self.masks = {
-            "mask_er": _ER_ROWS[forced.view(np.int8)],
-            "mask_ap": np.ones((B, M, len(self.placements)), dtype=bool),
+            "mask_er": er,
+            "mask_ap": self._ap0.copy(),
             "mask_lt": lt,
             "mask_dc": dc,
             "mask_ft": ft,
-            "mask_td": td,
+            "mask_td": self._td0.copy(),
         }
 
     def _neighbour_table(self, side: int) -> IntArray:
@@ -410,12 +460,26 @@ class Simulator:
     def _move_mask(self, free: BoolArray, nb: IntArray) -> tuple[BoolArray, BoolArray]:
         """Moves onto free cells: (B, A, 4) raw and published masks.
 
-        ``free`` (B, cells + 1) ends with an always-occupied sentinel column that off-lattice
-        neighbours (index -1 in ``nb``) hit. A stuck agent (no legal move) gets an all-true
-        published mask and stays whatever it picks; its raw mask stays all false.
+        ``free`` is the flat (B, cells + 1) occupancy whose rows end with an always-occupied
+        sentinel that off-lattice neighbours (index -1 in ``nb``) hit. A stuck agent (no legal
+        move) gets an all-true published mask and stays whatever it picks; its raw mask stays all
+        false.
         """
-        raw = free[self._b3, nb]
-        return raw, raw | ~raw.any(axis=-1, keepdims=True)
+        raw = free[nb if self.B == 1 else nb + self._boff_free[..., None]]
+        stuck = raw.view(np.uint32) == self._k.u32_zero  # (B, A, 1): an agent's 4 moves as a word
+        return raw, raw | stuck
+
+    def _lost_claims(self, claim: BoolArray, keys: IntArray) -> BoolArray:
+        """(B, A) claimants of a key (cell key in [0, n_keys)) that a lower-index claimant of the
+        same env also claims: contested cells go to the lowest index (Algorithm 1's order)."""
+        B, A = claim.shape
+        idx = self._claim_idx.get(A)
+        if idx is None:
+            idx = self._claim_idx[A] = np.tile(np.arange(A), B)
+        kk = np.where(claim, keys, self._k.n_keys)  # non-claimants share the spare entry
+        if B > 1:
+            kk += self._boff_free  # rows of the flat (B, n_keys + 1) claim map
+        return _lost_core(claim, kk, self._claim0.copy(), idx)
 
     def _forced_return(self) -> BoolArray:
         """Leaders whose energy would not cover one more slot plus the flight home afterwards."""
@@ -426,32 +490,41 @@ class Simulator:
         self._load_positions()
         self._nbr = self._nb_all[self._key]
         self._raw = self._raw & (self._nbr >= 0)  # nobody moves off the (new) lattice
-        self._d_ret = self._dret_tab[self._key[:, : self.M]]
         if not self.sc.no_swarm:
-            self._dck = self._dc_base + self._okey[..., None]
+            self._dck = self._dck_tab[self._okey]
 
     # -------------------------------------------------------------------- step
+    def _convert_actions(self, actions: dict[str, np.ndarray]) -> list[np.ndarray]:
+        """The actions as arrays in ``_PACK`` order; raises naming the first bad one."""
+        arrays = {}
+        for key, shape in self._action_shapes:
+            a = actions[key]
+            if not isinstance(a, np.ndarray):
+                a = np.asarray(a)
+            if a.shape != shape:
+                raise ValueError(f"action '{key}' has shape {a.shape}, expected {shape}")
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"action '{key}' must hold integers, got dtype {a.dtype}")
+            arrays[key] = a
+        return [arrays[k] for k in _PACK]
+
     def _check_actions(self, actions: dict[str, np.ndarray]) -> list[IntArray]:
         """Validate the actions; returns int64 (B, .) views: er, ap, dc, td and lt|ft (B, A)."""
         try:
-            arrays = {k: actions[k] for k in ACTION_KEYS}
+            packed = [actions[k] for k in _PACK]
         except KeyError:
             missing = [k for k in ACTION_KEYS if k not in actions]
             raise ValueError(
                 f"actions missing key(s) {missing}; need {sorted(ACTION_KEYS)}"
             ) from None
-        for key, shape in self._action_shapes:
-            a = arrays[key]
-            if not isinstance(a, np.ndarray):
-                a = arrays[key] = np.asarray(a)
-            if a.shape != shape:
-                raise ValueError(f"action '{key}' has shape {a.shape}, expected {shape}")
-            if a.dtype.kind not in "iu":
-                raise ValueError(f"action '{key}' must hold integers, got dtype {a.dtype}")
-        flat = np.concatenate([arrays[k] for k in _PACK], axis=1, dtype=np.int64, casting="unsafe")
+        for a, shape in zip(packed, self._pack_shapes):
+            if type(a) is not np.ndarray or a.shape != shape or a.dtype.kind not in "iu":
+                packed = self._convert_actions(actions)  # or raise naming the first bad one
+                break
+        flat = np.concatenate(packed, axis=1, dtype=np.int64, casting="unsafe")
         if (flat.view(np.uint64) >= self._pack_sizes).any():  # negatives wrap to huge values
             for key in ACTION_KEYS:
-                a, n = arrays[key], self._action_n[key]
+                a, n = np.asarray(actions[key]), self._action_n[key]
                 if a.min() < 0 or a.max() >= n:
                     bad = a[(a < 0) | (a >= n)].ravel()[0]
                     raise ValueError(f"action '{key}'={bad} is outside its space [0, {n - 1}]")
@@ -483,123 +556,132 @@ class Simulator:
         if self.leader_cell is not lc0 or self.follower_off is not fo0 or self.leader_of is not lo0:
             self._resync_positions()
         sc, B, M, N, C = self.sc, self.B, self.M, self.N, self.C
-        b = self._b
         leader_of, key = self.leader_of, self._key
 
         # --- ER: return decisions (forced returns override a "stay").
-        forced = self._forced > a_er  # forced and chose to stay: the refused ER actions
-        eps = np.logical_or(a_er, self._forced)
-        n_forced = forced.sum(axis=1)
+        er = a_er.astype(bool)
+        forced = self._forced > er  # forced and chose to stay: the refused ER actions
+        eps = er | self._forced
+        ret = bool(eps.any())  # returns are rare: without one the where(eps, ...) are skipped
+        n_forced = forced.sum(axis=1) if ret else self._zeros_B.copy()  # forced implies eps
 
         # --- LT, FT: moves. One flat (agent, move) index reads the (B, A, 4) caches.
         i = self._iaA + a_mv
         ok = self._mask.ravel()[i]  # allowed by the mask (refusals are counted from ok)
-        can = self._raw.ravel()[i]  # legal, free and not stuck: happens unless contested
+        move = self._raw.ravel()[i]  # legal, free, not stuck: it happens unless contested
         target = self._nbr.ravel()[i]
-        mover = can[:, :M] > eps
-        ok[:, :M] |= eps  # a returning leader's LT is never refused
+        if ret:
+            np.greater(move[:, :M], eps, out=move[:, :M])  # a returning leader does not move
+            ok[:, :M] |= eps  # and its LT is never refused
 
         # --- DC and FT: follower clustering and moves. Conflicts go to the lowest index.
         if sc.no_swarm:
             # One refusal per follower with a masked flat action (DC switch, TD = 1, or FT).
             ok[:, M:] &= (a_dc == leader_of) & (a_td == 0)
             # Leaders (index 0..M-1) have priority over followers for a contested cell.
-            claim = np.concatenate([mover, can[:, M:]], axis=1)
-            lost = _claimed_before(np.where(claim, target, self._neg_A)) & claim
-            claim ^= lost
-            mover = claim[:, :M]
-            new_key = np.where(claim, target, key)
+            lost = self._lost_claims(move, target)
+            move ^= lost
+            new_key = np.where(move, target, key)
             new_leader_of = leader_of
             switch = np.zeros((B, N), dtype=bool)
             td = switch
-            self.follower_off = self._xy_L[new_key[:, M:]]
+            self.follower_off = self._xy_L.take(new_key[:, M:], axis=0)
         else:
-            L2 = self.L**2
             idc = self._iaNM + a_dc
-            dc_ok = self.masks["mask_dc"].ravel()[idc]
+            dc_ok = self._mask_dc.ravel()[idc]
             dkey = self._dck.ravel()[idc]  # the same offset in the chosen swarm
             attempt = a_dc != leader_of  # a switch attempt skips FT, refused or not
             np.copyto(ok[:, M:], dc_ok, where=attempt)  # one refusal: masked DC, else masked FT
             want = dc_ok & attempt
-            # Leaders' target grids and followers' arrival cells (disjoint keys), in one go.
-            claim = np.concatenate([mover, want], axis=1)
-            keys = np.where(claim, np.concatenate([target[:, :M], dkey], axis=1), self._neg_A)
-            lost = _claimed_before(keys) & claim  # becomes the per-agent conflict flags
-            mover ^= lost[:, :M]
-            want ^= lost[:, M:]
+            np.greater(move[:, M:], attempt, out=move[:, M:])  # FT only when staying in the swarm
+            # All claims in one go: DC arrivals first (they take their cells before FT moves),
+            # then the leaders' grids and the FT moves (leader and follower keys never meet).
+            claim = np.concatenate([want, move], axis=1)
+            lost = self._lost_claims(claim, np.concatenate([dkey, target], axis=1))
+            claim ^= lost  # the winners; lost becomes the per-agent conflict flags
+            want, move = claim[:, :N], claim[:, N:]
             # Constraint (10): a swarm whose members would all leave keeps its highest-index leaver.
             leaving = np.bincount(self._flat_lo, weights=want.ravel(), minlength=B * M)
             emptied = leaving >= self._size
             if emptied.any():
-                last = _last_of_group(emptied[self._flat_lo].reshape(B, N) & want, leader_of, M)
-                lost[:, M:] |= last
+                last = _last_of_group(emptied[self._lo2] & want, self._lo2, self._iN, self._neg1_M)
+                lost[:, :N] |= last
                 want ^= last
-            switch = want
+                if lost[:, N + M :].any():
+                    # A refused arrival frees its cell: FT moves claim again against the arrivals
+                    # left (only a lost move can change).
+                    f_move = self._raw.ravel()[i[:, M:]] > attempt
+                    claim = np.concatenate([want, f_move], axis=1)
+                    keys = np.concatenate([dkey, target[:, M:]], axis=1)
+                    lost[:, N + M :] = self._lost_claims(claim, keys)[:, N:]
+                    move[:, M:] = f_move > lost[:, N + M :]
+            switch = want if B == 1 else want.copy()  # (C-contiguous for the record)
             new_leader_of = np.where(switch, a_dc, leader_of)
-            # FT for followers that stay in their swarm; arrivals claim their cells first.
-            fmover = can[:, M:] > attempt
-            f_target = target[:, M:]
-            keys = np.concatenate(
-                [np.where(switch, dkey, self._neg_N), np.where(fmover, f_target, self._neg_A[M:])],
-                axis=1,
-            )
-            lost_f = _claimed_before(keys)[:, N:] & fmover
-            lost[:, M:] |= lost_f
-            fmover ^= lost_f
-            f_key = np.where(switch, dkey, np.where(fmover, f_target, key[:, M:]))
-            new_key = np.concatenate([np.where(mover, target[:, :M], key[:, :M]), f_key], axis=1)
-            td = a_td == 1
-            self.follower_off = self._off_of_key[f_key]
-        refused = n_forced + (M + N) - ok.sum(axis=1)
+            new_key = np.where(move, target, key)
+            np.copyto(new_key[:, M:], dkey, where=switch)
+            td = a_td.astype(bool)
+            self.follower_off = self._off_of_key.take(new_key[:, M:], axis=0)
+        mover = move[:, :M]
+        k = self._k
+        refused = k.A - ok.sum(axis=1)
+        if ret:
+            refused += n_forced
         conflicts = lost.sum(axis=1)
 
         # --- commit positions; flight distances and hover times.
         old_key = key
         new_lkey = new_key[:, :M]
-        self.leader_cell = self._xy_L[new_lkey]
+        self.leader_cell = self._xy_L.take(new_lkey, axis=0)
         self.leader_of = new_leader_of
-        if sc.no_swarm:
+        if sc.no_swarm:  # follower tables are indexed by the global cell
             old_fpos, new_fpos = old_key[:, M:], new_key[:, M:]
-            old_follower_cell, new_follower_cell = fo0, self.follower_off
             self._set_positions(new_key, new_leader_of)
-        else:
+        else:  # by (leader grid, offset)
             old_fpos = self._gk
             self._set_positions(new_key, new_leader_of)
             new_fpos = self._gk
-            old_follower_cell, new_follower_cell = self._fc_tab[old_fpos], self._fc_tab[new_fpos]
-        leader_xy = self._lxy_tab[new_lkey]
-        follower_xy = self._fxy_tab[new_fpos]
-        step_xy = (new_follower_cell - old_follower_cell) * sc.q
-        dist_F = np.hypot(step_xy[..., 0], step_xy[..., 1])
+        leader_xy = self._lxy_tab.take(new_lkey, axis=0)  # row gathers: take beats fancy indexing
+        follower_xy = self._fxy_tab.take(new_fpos, axis=0)
         if sc.follower_motion == "literal":
-            new_lxy = leader_xy[b, new_leader_of]
+            new_lxy = self._lxy_tab[new_lkey.ravel()[self._lo2]]
             d_mn = np.hypot(*np.moveaxis(self._fxy_tab[old_fpos] - new_lxy, -1, 0))
             dist_F = sc.q + np.where(switch, d_mn, 0.0)
-        t_hov_F = physics.hover_time(dist_F, sc.v, sc.tau)
-        motion = np.where(eps, 2, mover.view(np.int8))  # 0 stays, 1 moves, 2 returns
+            t_hov_F = physics.hover_time(dist_F, sc.v, sc.tau)
+            e_pro_F = physics.propulsion_energy(dist_F, t_hov_F, self.P_fly, self.P_hover, sc.v)
+        else:  # the Euclidean step between the old and new cells: tabulated per step
+            j = self._wide_off_tab[new_fpos] - self._wide_tab[old_fpos]
+            dist_F, t_hov_F, e_pro_F = self._fdist_tab[j], self._fthov_tab[j], self._fepro_tab[j]
+        motion = mover.view(np.int8)  # 0 stays, 1 moves, 2 returns (a returning leader never moves)
+        if ret:
+            motion = motion + eps.view(np.int8) * 2
         dist_L = self._dist_L_tab[motion]
         t_hov_L = self._thov_L_tab[motion]  # physics.hover_time, 0 when returning
 
         # --- demand: requests of this slot.
         u = self.rng.random((2, B, self.K))
-        requesting = u[0] < sc.p_request
-        rank = self.zipf_cdf.searchsorted(u[1], side="right")  # < C since u < 1 = zipf_cdf[-1]
-        requests = np.where(requesting, self.popularity[b, rank], -1)
+        requesting = u[0] < k.p_request
+        rank = _zipf_rank(self.zipf_cdf, self._zipf_bins, u[1])  # < C: u < 1 = zipf_cdf[-1]
+        rtype = self.popularity.ravel()[rank if B == 1 else rank + self._boff_C]
+        requests = np.where(requesting, rtype, k.minus1)
         if requests_override is not None:
             requests = requests_override
             requesting = requests >= 0
 
         # --- who serves whom: the UAV whose small cell holds the device.
         n_srv = self._n_srv
-        cellmap = self._cellmap0.copy()  # -1 everywhere; its last column holds outside devices
+        cellmap = self._cellmap0.copy()  # flat (B, Gc^2 + 1), -1; last column: outside devices
         if sc.no_swarm:
-            cellmap[b, new_fpos] = M + self._iN
-            cellmap[b, new_lkey] = np.where(eps, -1, self._iM)
+            f_cell, l_cell = new_fpos, new_lkey
+            if B > 1:
+                f_cell, l_cell = f_cell + self._boff_map, l_cell + self._boff_map
+            cellmap[f_cell] = M + self._iN
+            cellmap[l_cell] = np.where(eps, -1, self._iM)
         else:
-            cellmap[b, self._fflat_tab[new_fpos]] = self._iN
-        served_by = cellmap.ravel()[self._dev_map].reshape(B, self.K)
+            f_cell = self._fflat_tab[new_fpos]
+            cellmap[f_cell if B == 1 else f_cell + self._boff_map] = self._iN
+        served_by = cellmap[self._dev_map].reshape(B, self.K)
         active = requesting & (served_by >= 0)
-        act = np.flatnonzero(active)  # flat (env, device) indices of the served requests
+        act = active.ravel().nonzero()[0]  # flat (env, device) indices of the served requests
         srv = served_by.ravel()[act]
         if B > 1:
             srv += self._boff_K[act]  # flat (env, server) index
@@ -613,26 +695,31 @@ class Simulator:
             omega_srv = self.omega_F
         # Eq. (1): all requesting devices of G_n interfere, each with its own gain.
         total = np.bincount(srv, weights=rx, minlength=B * n_srv)
-        gamma = physics.sinr(rx, total[srv] - rx, sc.noise_w)
-        rate = physics.shannon_rate(sc.B, gamma)
-        t_off = sc.kappa / rate  # eq. (3)
+        gamma = physics.sinr(rx, total[srv] - rx, k.noise_w)
+        rate = physics.shannon_rate(k.bandwidth, gamma)
+        t_off = k.kappa / rate  # eq. (3)
         received = t_off <= t_hov_srv.ravel()[srv]  # a request slower than the hover time is lost
         req = requests.ravel()[act]
-        if not received.all():
+        all_received = bool(received.all())
+        if not all_received:
             srv, t_off, req = srv[received], t_off[received], req[received]
-        # min T_off over the received requests of each server, 0 if none.
-        min_t_off = np.full(B * n_srv, np.inf)
+        # min T_off over the received requests of each server. The spec's 0 for a server that
+        # received nothing is left at inf: its capacity becomes 0 instead of f T_hov, and its
+        # task is min(0 bits, capacity) = 0 either way.
+        min_t_off = self._inf_srv.copy()
         np.minimum.at(min_t_off, srv, t_off)
-        min_t_off = np.where(min_t_off < np.inf, min_t_off, 0.0).reshape(B, n_srv)
-        cnt = np.bincount(srv * C + req, minlength=B * n_srv * C).reshape(B, n_srv, C)
-        local_bits = (cnt * omega_srv).sum(axis=2) * sc.kappa
+        min_t_off = min_t_off.reshape(B, n_srv)
+        cnt = np.bincount(srv * k.C + req, minlength=B * n_srv * C).reshape(B, n_srv, C)
+        held = cnt * omega_srv
+        local_bits = held.sum(axis=2) * k.kappa
 
         # --- eq. (5)-(6): processing at followers and leaders (delegation).
-        cap_srv = self._cap_srv if sc.no_swarm else sc.f_F
-        capacity = cap_srv * np.maximum(0.0, t_hov_srv - min_t_off)
+        cap_srv = self._cap_srv if sc.no_swarm else k.f_F
+        capacity = cap_srv * np.maximum(k.zero, t_hov_srv - min_t_off)
         task_srv = np.minimum(local_bits, capacity)
         if sc.no_swarm:
             phi_nc = np.zeros((B, N, C), dtype=bool)
+            phi_any = False
             t_dele = np.zeros((B, N, C))
             drop_leader_no_app = np.zeros(B, dtype=np.int64)
             task_L = np.where(eps, 0.0, task_srv[:, :M])
@@ -644,45 +731,76 @@ class Simulator:
         else:
             task_F = task_srv
             overflow_F = local_bits - task_F
-            n_lack = cnt * ~self.omega_F  # requests of types the follower lacks
-            phi_nc = (n_lack > 0) & (td > eps[b, new_leader_of])[..., None]  # and leader hovers
-            n_dele = n_lack * phi_nc
-            dele_bits = n_dele * sc.kappa
-            # Eq. (4), physics.transfer_time: bits / eq. (2) rate (tabulated), 0 s if none sent.
-            r_mn = self._rmn_tab[new_fpos][..., None]
-            t_dele = np.divide(dele_bits, r_mn, out=np.zeros((B, N, C)), where=phi_nc)
-            omega_of = self.omega_L[b, new_leader_of]
-            leader_bits = (dele_bits * omega_of).sum(axis=2)
-            drop_leader_no_app = (n_dele * ~omega_of).sum(axis=(1, 2))
-            drop_no_app = (n_lack - n_dele).sum(axis=(1, 2))
-            vol_L = np.bincount(
-                self._flat_lo, weights=leader_bits.ravel(), minlength=B * M
-            ).reshape(B, M)
-            min_td_n = t_dele.min(axis=2, where=phi_nc, initial=np.inf)
+            n_lack = cnt - held  # requests of types the follower lacks
+            tdok = td > eps.ravel()[self._lo2] if ret else td  # TD = 1 and the leader hovers
+            phi_nc = n_lack.astype(bool) & tdok[..., None]
             delta = new_leader_of[:, None, :] == self._arM3  # (B, M, N)
-            min_td = np.where(delta, min_td_n[:, None, :], np.inf).min(axis=2)
-            min_td = np.where(min_td < np.inf, min_td, 0.0)
-            cap_L = sc.f_L * np.maximum(0.0, t_hov_L - min_td)
-            task_L = np.where(eps, 0.0, np.minimum(vol_L, cap_L))
-            overflow_L = np.where(eps, 0.0, vol_L - task_L)
+            phi_any = bool(phi_nc.any())
+            if phi_any:
+                n_dele = n_lack * phi_nc
+                dele_bits = n_dele * k.kappa
+                # Eq. (4), physics.transfer_time: bits / eq. (2) rate (tabulated), 0 s if none.
+                r_mn = self._rmn_tab[new_fpos][..., None]
+                t_dele = np.divide(dele_bits, r_mn, out=np.zeros((B, N, C)), where=phi_nc)
+                omega_of = self.omega_L.reshape(B * M, C).take(self._lo2, axis=0)
+                n_to_L = n_dele * omega_of  # delegated requests the leader can compute
+                leader_bits = (n_to_L * k.kappa).sum(axis=2)  # = (dele_bits * omega_of).sum(2)
+                drop_leader_no_app = (n_dele - n_to_L).sum(axis=(1, 2))
+                drop_no_app = (n_lack - n_dele).sum(axis=(1, 2))
+                vol_L = np.bincount(
+                    self._flat_lo, weights=leader_bits.ravel(), minlength=B * M
+                ).reshape(B, M)
+                min_td_n = t_dele.min(axis=2, where=phi_nc, initial=np.inf)
+                # min T_dele per leader; inf (not the spec's 0) without delegations, as for
+                # T_off: the leader's capacity is then 0, and so is its task (no volume).
+                min_td = self._inf_M.copy()
+                np.minimum.at(min_td, self._flat_lo, min_td_n.ravel())
+                cap_L = k.f_L * np.maximum(k.zero, t_hov_L - min_td.reshape(B, M))
+                task_L = np.minimum(vol_L, cap_L)
+                overflow_L = vol_L - task_L
+                if ret:
+                    task_L = np.where(eps, 0.0, task_L)
+                    overflow_L = np.where(eps, 0.0, vol_L - task_L)
+            else:  # nothing delegated: no T_dele and no leader task (what the above gives)
+                t_dele = np.zeros((B, N, C))
+                drop_leader_no_app = np.zeros(B, dtype=np.int64)
+                drop_no_app = n_lack.sum(axis=(1, 2))
+                task_L = np.zeros((B, M))
+                overflow_L = np.zeros((B, M))
 
         # --- energies (eq. 7-8 and the text); task_L is 0 for a returning leader.
         e_comp_L = physics.computing_energy(sc.xi, sc.f_L, task_L)
         e_pro_L = self._epro_L_tab[motion]  # physics.propulsion_energy, 0 when returning
-        e_ret_L = np.where(eps, self._eret_tab[old_key[:, :M]], 0.0)
+        e_ret_L = np.where(eps, self._eret_tab[old_key[:, :M]], 0.0) if ret else np.zeros((B, M))
         e_comp_F = physics.computing_energy(sc.xi, sc.f_F, task_F)
-        e_pro_F = physics.propulsion_energy(dist_F, t_hov_F, self.P_fly, self.P_hover, sc.v)
-        e_tx_F = sc.p_F * t_dele.sum(axis=2)
+        e_tx_F = k.p_F * t_dele.sum(axis=2) if phi_any else np.zeros((B, N))
         tasks = task_L.sum(axis=1) + task_F.sum(axis=1)
-        energy = (e_comp_L + e_pro_L + e_ret_L).sum(axis=1) + (e_comp_F + e_pro_F).sum(axis=1)
+        e_L = e_comp_L + e_pro_L + e_ret_L if ret else e_comp_L + e_pro_L  # (+ 0.0 changes nothing)
+        energy = e_L.sum(axis=1) + (e_comp_F + e_pro_F).sum(axis=1)
         if sc.count_delegation_tx:
             energy = energy + e_tx_F.sum(axis=1)
-        ee = np.divide(tasks, energy, out=np.zeros(B), where=energy > 0)
+        if energy.all():  # energy >= 0, so > 0 everywhere
+            ee = tasks / energy
+        else:
+            ee = np.divide(tasks, energy, out=np.zeros(B), where=energy > 0)
 
         # Constraint (11) read as (1 - eps): every type held by at least one hovering leader.
-        qos_violated = ~(self.omega_L > eps[..., None]).any(axis=1).all(axis=1)
+        hovering = (self.omega_L > eps[..., None]) if ret else self.omega_L
+        qos_violated = ~hovering.any(axis=1).all(axis=1)
 
-        n_active = active.sum(axis=1)
+        phi = delta[..., None] & phi_nc[:, None] if phi_any else np.zeros((B, M, N, C), bool)
+        if ret:
+            dist_L = np.where(eps, self._dret_tab[old_key[:, :M]], dist_L)  # d_ret when returning
+        if B == 1:  # one environment: plain counts
+            n_active = np.array([act.size])
+            drop_unserved = np.array([np.count_nonzero(requesting) - act.size])
+        else:
+            n_active = active.sum(axis=1)
+            drop_unserved = requesting.sum(axis=1) - n_active
+        if all_received:
+            drop_lost = np.zeros(B, dtype=np.int64)
+        else:
+            drop_lost = n_active - cnt.reshape(B, -1).sum(axis=1)  # cnt counts the received ones
         record = {
             "device_pos": self.device_pos,
             "requests": requests,
@@ -691,10 +809,10 @@ class Simulator:
             "follower_pos": follower_xy,
             "delta": delta,
             "eps": eps,
-            "phi": delta[..., None] & phi_nc[:, None],
+            "phi": phi,
             "omega_L": self.omega_L,
             "omega_F": self.omega_F,
-            "dist_L": np.where(eps, self._d_ret, dist_L),
+            "dist_L": dist_L,
             "dist_F": dist_F,
             "t_hov_L": t_hov_L,
             "t_hov_F": t_hov_F,
@@ -707,8 +825,8 @@ class Simulator:
             "e_pro_F": e_pro_F,
             "ee": ee,
             # counts and extras (documented in docs/model.md)
-            "drop_unserved": requesting.sum(axis=1) - n_active,
-            "drop_lost": n_active - cnt.reshape(B, -1).sum(axis=1),  # cnt counts received ones
+            "drop_unserved": drop_unserved,
+            "drop_lost": drop_lost,
             "drop_no_app": drop_no_app,
             "drop_leader_no_app": drop_leader_no_app,
             "overflow_L": overflow_L,
@@ -726,13 +844,16 @@ class Simulator:
         }
 
         # --- end of slot: batteries, placements (AP effective from t+1), popularity drift.
-        self.energy = np.where(eps, float(sc.E_max), self.energy - e_comp_L - e_pro_L - e_ret_L)
+        self.energy = self.energy - e_comp_L - e_pro_L
+        if ret:
+            self.energy = np.where(eps, float(sc.E_max), self.energy - e_ret_L)
+            self.placement_L = np.where(eps, a_ap, self.placement_L)
         record["E_remain"] = self.energy
-        self.placement_L = np.where(eps, a_ap, self.placement_L)
-        self.omega_L = self.placements[self.placement_L]
+        self.omega_L = self.placements.take(self.placement_L, axis=0)
         counted = requesting if self._dev_inside is None else requesting & self._dev_inside
         G2 = self.Gc**2
-        self.cell_requests = np.bincount(self._dev_req[counted], minlength=B * G2).reshape(B, G2)
+        req_cell = self._dev_req.ravel()[counted.ravel().nonzero()[0]]  # faster than a bool mask
+        self.cell_requests = np.bincount(req_cell, minlength=B * G2).reshape(B, G2)
         self.t += 1
         if self.t % sc.shift_every == 0:
             self.popularity = np.argsort(self.rng.random((B, C)), axis=1)
@@ -746,37 +867,58 @@ class Simulator:
         return self.t >= self.sc.T
 
 
-_LOWER: dict[int, BoolArray] = {}
+def _rank_bins(cdf: FloatArray) -> tuple[FloatArray, IntArray, FloatArray] | None:
+    """Lookup tables for ``_zipf_rank``: R = 2^p equal bins of [0, 1), at most half as wide as
+    the smallest step of ``cdf`` so that each holds at most one cdf value; per bin the count of
+    cdf values below it and the one value inside (or inf). None when a table would need more than
+    2^16 bins."""
+    gap = np.diff(cdf).min(initial=1.0)
+    if not gap > 2.0**-15:
+        return None
+    R = 2 ** (math.ceil(math.log2(1.0 / gap)) + 1)
+    below = np.searchsorted(cdf, np.arange(R) / R, side="left")
+    return np.array(float(R)), below, np.append(cdf, np.inf)[below]
 
 
-def _claimed_before(keys: IntArray) -> BoolArray:
-    """(B, A) True where a lower-index agent claims the same keys[b, a] in its env.
+def _zipf_rank(
+    cdf: FloatArray, bins: tuple[FloatArray, IntArray, FloatArray] | None, u: FloatArray
+):
+    """``cdf.searchsorted(u, side="right")`` (the rank drawn by inverse CDF) without branches:
+    u * R is exact for R a power of two, so u's bin is exact; the rank is the count below the bin
+    plus one if u reaches the bin's own value. Binary search mispredicts on random u."""
+    if bins is None:
+        return cdf.searchsorted(u, side="right")
+    R, below, inside = bins
+    j = (u * R).astype(np.intp)
+    return below[j] + (u >= inside[j])
 
-    Keys that must never conflict are given unique negative values by the caller.
-    """
-    B, A = keys.shape
-    if A <= 64:  # pairwise is one vectorised op at small A
-        lower = _LOWER.get(A)
-        if lower is None:
-            lower = _LOWER[A] = np.tri(A, A, -1, dtype=bool)  # lower[i, j]: j < i
-        return ((keys[:, :, None] == keys[:, None, :]) & lower).any(axis=2)
-    order = np.argsort(keys, axis=1, kind="stable")  # stable: ties keep index order
-    b = np.arange(B)[:, None]
-    sk = keys[b, order]
-    later_sorted = np.zeros((B, A), dtype=bool)
-    later_sorted[:, 1:] = sk[:, 1:] == sk[:, :-1]
-    later = np.empty_like(later_sorted)
-    later[b, order] = later_sorted
-    return later
+
+def _lost_core(claim: BoolArray, kk: IntArray, first: IntArray, idx: IntArray) -> BoolArray:
+    """Claimants (``claim`` (B, A)) of a map entry ``kk`` (B, A) that a lower-index agent also
+    claims. ``first`` is a fresh claim map filled with a value above every agent index; ``idx``
+    is arange(A) tiled B times. One scatter of the lowest claimant per entry, linear in A."""
+    np.minimum.at(first, kk.ravel(), idx)
+    return (first[kk] < idx[: kk.shape[1]]) & claim
 
 
 def _first_claims(keys: IntArray) -> BoolArray:
-    """(B, A) True where agent a is the lowest-index agent claiming keys[b, a] in its env."""
-    return ~_claimed_before(keys)
+    """(B, A) True where agent a is the lowest-index agent claiming keys[b, a] in its env.
+
+    Keys >= 0 are claims; a negative key claims nothing (and is always first). The general form
+    of ``Simulator._lost_claims``.
+    """
+    B, A = keys.shape
+    claim = keys >= 0
+    n = int(keys.max(initial=-1)) + 2  # map entries per env, the last one spare
+    kk = np.where(claim, keys, n - 1) + np.arange(B)[:, None] * n
+    return ~_lost_core(claim, kk, np.full(B * n, A), np.tile(np.arange(A), B))
 
 
-def _last_of_group(flag: BoolArray, group: IntArray, n_groups: int) -> BoolArray:
-    """(B, A) True for the highest-index flagged agent of each group."""
-    # The first claim of its group when the agents are taken in reverse order.
-    rev = np.where(flag, group, -1 - np.arange(flag.shape[1]))[:, ::-1]
-    return flag & ~_claimed_before(rev)[:, ::-1]
+def _last_of_group(flag: BoolArray, group: IntArray, index: IntArray, init: IntArray) -> BoolArray:
+    """(B, A) True for the highest-index flagged agent of each group.
+
+    ``group`` (B, A) holds flat group ids (unique across envs), ``index`` (1, A) is arange(A) and
+    ``init`` a (groups,) array of -1 (a template: it is not modified)."""
+    last = init.copy()
+    np.maximum.at(last, group.ravel(), np.where(flag, index, _MINUS1).ravel())
+    return flag & (last[group] == index)
