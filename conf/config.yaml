@@ -4,8 +4,8 @@ defaults:
   - env: paper
   - algo: rldc
   - learner: tabular
-  - optional experiment: null
   - _self_
+  - optional experiment: null  # after _self_: a preset's budget and name win over these
 
 seed: 0
 device: auto
