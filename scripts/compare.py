@@ -29,7 +29,10 @@ def main() -> None:
             f = run.flat
             setting = ", ".join(f"{k.split('.')[-1]}={f[k]}" for k in SETTING_KEYS if k in f)
             groups[(f["algo.name"], f["learner.kind"], setting)].append(run)
-    print("| algo | learner | setting | eval E^effi (bit/J) | seeds | slots/run | wall (s) | slots/s |")
+    print(
+        "| algo | learner | setting | eval E^effi (bit/J) | seeds | slots/run | wall (s) "
+        "| slots/s |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for (algo, kind, setting), runs in sorted(groups.items(), key=lambda kv: kv[0]):
         est = mean_ci(r.value for r in runs)

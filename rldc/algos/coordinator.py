@@ -9,7 +9,6 @@ this one class, not new loops.
 from __future__ import annotations
 
 import copy
-
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
