@@ -1,4 +1,4 @@
-"""Reading sweeps back: run summaries, the swept parameter, statistics over seeds, the paper's claims.
+"""Reading sweeps back: run summaries, the swept parameter, statistics over seeds, paper claims.
 
 Shared by ``scripts/plot.py``, ``scripts/report.py``, ``scripts/ablate.py`` and
 ``scripts/deviation.py``. A *sweep directory* is any directory holding run directories (each with a
@@ -339,16 +339,15 @@ def series_of(run: Run, info: SweepInfo) -> tuple[tuple, str]:
     kind_varies = "learner.kind" in info.varying
     if info.kind == "ablation":
         label = decision_label(f)
-        base: tuple = (0 if label == FULL_LABEL else 1, label)
+        fixed = [i for i, d in enumerate(DECISIONS) if f.get(f"algo.{d}") != "learn"]
+        base: tuple = (min(fixed) + 1 if fixed else 0, label)
     else:
         label = ALGO_LABELS.get(algo, algo)
         rank = ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER)
         base = (rank, algo)
     parts = [label]
     if kind_varies:
-        parts[0] += (
-            f" ({str(f.get('learner.kind')).upper() if f.get('learner.kind') == 'dqn' else 'tabular'})"
-        )
+        parts[0] += " (DQN)" if f.get("learner.kind") == "dqn" else " (tabular)"
     if info.kind != "ablation":
         parts += [f"{k.split('.', 1)[1]}={f.get(k)}" for k in info.label_keys]
     parts += [_extra_label(k, f.get(k)) for k in info.series_keys]
@@ -443,13 +442,30 @@ class Claim:
 
     @property
     def significance(self) -> str:
+        """Only for held claims: whether the 95% intervals support it ('—' otherwise)."""
+        if not self.held:
+            return "—"
         if self.significant is None:
-            return "n/a"
+            return "n/a (1 seed)"
         return "significant" if self.significant else "not significant"
 
 
-def _lower_pos(e: Estimate) -> bool:
-    return math.isfinite(e.ci95) and e.low > 0
+def _lower_pos(e: Estimate) -> bool | None:
+    """Whether a difference's 95% interval lies above 0 (None when the interval is undefined)."""
+    if not math.isfinite(e.ci95):
+        return None
+    return bool(e.low > 0)
+
+
+def _all(flags: Sequence[bool | None]) -> bool | None:
+    """All true -> True; any undefined -> None; else False."""
+    if any(f is None for f in flags):
+        return None
+    return all(flags)
+
+
+def fmt_x(x: Any) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
 
 
 def trend_claim(fig: str, what: str, pts: Sequence[Point], xname: str) -> Claim:
@@ -465,13 +481,13 @@ def trend_claim(fig: str, what: str, pts: Sequence[Point], xname: str) -> Claim:
     rho = spearman(xs, means)
     ups = sum(b > a for a, b in zip(means, means[1:]))
     d = welch(list(pts[-1].values.values()), list(pts[0].values.values()))
-    held = bool(math.isfinite(rho) and rho >= 0.8 and d.mean > 0)
+    held = bool(math.isfinite(rho) and rho >= 0.8 - 1e-9 and d.mean > 0)
     ev = (
         f"Spearman ρ = {rho:.2f} over {len(pts)} points, {ups}/{len(pts) - 1} steps up; "
-        f"{xname}={pts[-1].x} vs {pts[0].x}: {pts[-1].est.fmt()} vs {pts[0].est.fmt()} "
-        f"(Δ = {d.fmt()})"
+        f"{xname}={fmt_x(pts[-1].x)} vs {fmt_x(pts[0].x)}: {pts[-1].est.fmt()} vs "
+        f"{pts[0].est.fmt()} (Δ = {d.fmt()})"
     )
-    return Claim(fig, text, held, _lower_pos(d) if held else False, ev)
+    return Claim(fig, text, held, _lower_pos(d) if held else None, ev)
 
 
 def peak_claim(fig: str, what: str, pts: Sequence[Point], xname: str) -> Claim:
@@ -489,11 +505,11 @@ def peak_claim(fig: str, what: str, pts: Sequence[Point], xname: str) -> Claim:
     d_first = welch(list(best.values.values()), list(pts[0].values.values()))
     d_last = welch(list(best.values.values()), list(pts[-1].values.values()))
     ev = (
-        f"max {best.est.fmt()} at {xname}={best.x}; first ({pts[0].x}) {pts[0].est.fmt()}, "
-        f"last ({pts[-1].x}) {pts[-1].est.fmt()}; max - first = {d_first.fmt()}, "
-        f"max - last = {d_last.fmt()}"
+        f"max {best.est.fmt()} at {xname}={fmt_x(best.x)}; first ({fmt_x(pts[0].x)}) "
+        f"{pts[0].est.fmt()}, last ({fmt_x(pts[-1].x)}) {pts[-1].est.fmt()}; "
+        f"max - first = {d_first.fmt()}, max - last = {d_last.fmt()}"
     )
-    sig = held and _lower_pos(d_first) and _lower_pos(d_last)
+    sig = _all([_lower_pos(d_first), _lower_pos(d_last)]) if held else None
     return Claim(fig, text, held, sig, ev)
 
 
@@ -508,18 +524,27 @@ def order_claim(
     if not pairs:
         return Claim(fig, text, None, None, "no common points")
     wins = [pa.est.mean > pb.est.mean for pa, pb in pairs]
-    sig = [
-        w and math.isfinite(pa.est.ci95) and math.isfinite(pb.est.ci95) and pa.est.low > pb.est.high
-        for w, (pa, pb) in zip(wins, pairs)
-    ]
-    lost = [f"{xname}={pa.x}" for w, (pa, _) in zip(wins, pairs) if not w]
-    ev = f"at {sum(wins)}/{len(pairs)} points ({sum(sig)} with non-overlapping CIs)"
+    sig = [_separated(pa.est, [pb.est]) for pa, pb in pairs]
+    lost = [f"{xname}={fmt_x(pa.x)}" for w, (pa, _) in zip(wins, pairs) if not w]
+    rev = [_separated(pb.est, [pa.est]) for pa, pb in pairs]
+    ev = (
+        f"at {sum(wins)}/{len(pairs)} points ({sum(bool(s) for s in sig)} with non-overlapping "
+        f"CIs; reversed with non-overlapping CIs at {sum(bool(r) for r in rev)})"
+    )
     if lost:
         ev += "; not at " + ", ".join(lost[:6]) + (" ..." if len(lost) > 6 else "")
     ratio = np.mean([pa.est.mean / pb.est.mean for pa, pb in pairs if pb.est.mean > 0] or [np.nan])
     if math.isfinite(ratio):
         ev += f"; mean ratio {ratio:.2f}"
-    return Claim(fig, text, all(wins), all(sig), ev)
+    held = all(wins)
+    return Claim(fig, text, held, _all(sig) if held else None, ev)
+
+
+def _separated(a: Estimate, others: Sequence[Estimate]) -> bool | None:
+    """a's 95% interval lies above every other's (None when an interval is undefined)."""
+    if not math.isfinite(a.ci95) or any(not math.isfinite(o.ci95) for o in others):
+        return None
+    return bool(all(a.low > o.high for o in others))
 
 
 def best_of_claim(
@@ -537,19 +562,16 @@ def best_of_claim(
     if not rows or not others:
         return Claim(fig, text, None, None, "no common points")
     wins = [all(p.est.mean > o.est.mean for o in os) for p, os in rows]
-    sig = [
-        w and all(math.isfinite(p.est.ci95) and math.isfinite(o.est.ci95)
-                  and p.est.low > o.est.high for o in os)
-        for w, (p, os) in zip(wins, rows)
-    ]  # fmt: skip
-    lost = [f"{xname}={p.x}" for w, (p, _) in zip(wins, rows) if not w]
-    ev = f"at {sum(wins)}/{len(rows)} points ({sum(sig)} with non-overlapping CIs)"
+    sig = [_separated(p.est, [o.est for o in os]) for p, os in rows]
+    lost = [f"{xname}={fmt_x(p.x)}" for w, (p, _) in zip(wins, rows) if not w]
+    ev = f"at {sum(wins)}/{len(rows)} points ({sum(bool(s) for s in sig)} with non-overlapping CIs)"
     if lost:
         ev += "; not at " + ", ".join(lost[:6]) + (" ..." if len(lost) > 6 else "")
     avg = {lbl: float(np.mean([p.est.mean for p in pts])) for lbl, pts in
            [(best_label, best), *others.items()]}  # fmt: skip
     ev += "; mean over the axis: " + ", ".join(f"{k} {v:.1f}" for k, v in avg.items())
-    return Claim(fig, text, all(wins), all(sig), ev)
+    held = all(wins)
+    return Claim(fig, text, held, _all(sig) if held else None, ev)
 
 
 XNAMES = {"env.K": "K", "env.v": "v", "env.S_L": "S_L"}
@@ -586,7 +608,7 @@ def claims_for(points: Sequence[Point], info: SweepInfo) -> list[Claim]:
             out.append(trend_claim(fig, f"E^effi of {label}", pts, xname))
         if "env.q" in info.series_keys:
             q_series: dict[float, list[Point]] = {}
-            for label, pts in series.items():
+            for pts in series.values():
                 q_series.setdefault(float(pts[0].extra["env.q"]), []).extend(pts)
             if 50.0 in q_series and len(q_series) > 1:
                 others = {f"q = {q:g} m": sorted(p, key=lambda p: _sort_key(p.x))
@@ -688,7 +710,13 @@ def plot_points(points: Sequence[Point], info: SweepInfo, path: str | Path,
     ax.set_ylabel(Y_LABEL)
     if info.x_key == "env.S_L":
         ax.set_xticks(sorted({int(p.x) for p in points}))
-    ax.set_title(title or TITLES.get(info.kind, ""), fontsize=9)
+    seeds = sorted({p.est.n for p in points})
+    n = f"{seeds[0]}" if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]}"
+    band = ", band: 95% CI" if seeds[-1] > 1 else ""
+    ax.set_title(
+        (title or TITLES.get(info.kind, "")) + f"\n(mean over {n} training seeds{band})",
+        fontsize=9,
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -860,11 +888,19 @@ class DeviationLearner:
         self.epsilon = 0.0
         self.reward_sum = 0.0
         self.active_slots = 0
+        self.count_states = False  # count decisions taken in states present in the tables
+        self.seen = 0
+        self.asked = 0
 
     def reset_record(self) -> None:
         self.reward_sum, self.active_slots = 0.0, 0
 
     def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
+        if self.count_states and hasattr(self.inner, "q"):
+            tables = self.inner.q._tables
+            for env in self.inner.keys(state):
+                self.seen += sum(k in t for k, t in zip(env, tables))
+                self.asked += len(env)
         greedy = self.inner.act(state, mask, 0.0)
         if self.agent is None or not self.learning or self.epsilon <= 0:
             return greedy
@@ -931,48 +967,58 @@ def deviation_study(
 
     All learners are frozen greedy. For each learned decision, ``agent`` alone continues
     Q-learning from its trained table with exploration ``epsilon`` (default: the run's
-    learner.epsilon) for ``episodes`` fresh training episodes, while every other agent and
-    decision stays frozen. Its own mean reward per slot (inactive slots count 0) is measured on
-    the evaluation seeds before and after (greedy, same tie-breaking randomness); the gap is the
-    paired mean of after - before with a 95% t interval over evaluation episodes. The trained
-    tables are restored between decisions.
+    learner.epsilon) for ``episodes`` fresh training episodes (the training seeds after the run's
+    last episode, on the run's B = train.batch_envs environments), while every other agent and
+    decision stays frozen greedy. Its own mean reward per slot (inactive slots count 0) is
+    measured on the evaluation seeds before and after, greedy, with the same per-episode
+    generator seeds as rldc.experiment.evaluate; the gap is the paired mean of after - before
+    with a 95% t interval over evaluation episodes. Trained tables are restored between decisions.
     """
-    from rldc import checkpoint as ckpt
-    from rldc.experiment import eval_seed, run_episode, train_seed
+    from rldc.envs.simulator import Simulator
+    from rldc.experiment import EVAL_SEED, eval_seed, run_episode, train_seed
 
     c, sim, coord, rngs, state = load_trained(run_dir)
     if c["learner"]["kind"] != "tabular":
-        raise ValueError(
-            f"deviation study needs a tabular run, got learner.kind={c['learner']['kind']}"
-        )
+        kind = c["learner"]["kind"]
+        raise ValueError(f"deviation study needs a tabular run, got learner.kind={kind}")
     if not coord.learners:
         raise ValueError("the run learns no decision")
     eps = float(c["learner"]["epsilon"] if epsilon is None else epsilon)
     todo = list(decisions or coord.learners)
     unknown = [d for d in todo if d not in coord.learners]
     if unknown:
-        raise ValueError(
-            f"decisions {unknown} are not learned in this run ({list(coord.learners)})"
-        )
+        raise ValueError(f"decisions {unknown} are not learned here ({list(coord.learners)})")
     trained = {d: copy.deepcopy(lr.state_dict()) for d, lr in coord.learners.items()}
     wrappers = {d: DeviationLearner(lr) for d, lr in coord.learners.items()}
     coord.learners = wrappers  # the coordinator calls act/update on the wrappers
-    rng0 = {k: ckpt.numpy_rng_state(r) for k, r in rngs.items()}
-    T, B = sim.sc.T, sim.B
+    # Evaluation as in rldc.experiment.evaluate: one environment, the evaluation seeds, and the
+    # policy's generators re-seeded per episode (so "before" reproduces the run's final eval).
+    esim = Simulator(sim.sc, batch_size=1, seed=0)
+    ecoord = coord.on(esim) if hasattr(coord, "on") else coord
+    T = sim.sc.T
     start = int(state.get("episode", c["train"]["episodes"]))
 
     def measure(w: DeviationLearner) -> tuple[list[float], list[float], int]:
-        for k, r in rngs.items():
-            ckpt.set_numpy_rng_state(r, rng0[k])
         own, ee, active = [], [], 0
         for i in range(eval_episodes):
+            for j, r in enumerate(rngs.values()):
+                r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
             w.reset_record()
-            res = run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=True)
-            own.append(w.reward_sum / (T * B))
+            res = run_episode(esim, ecoord, seed=eval_seed(i), epsilon=0.0, learn=True)
+            own.append(w.reward_sum / T)
             ee.append(res["ee_mean"])
             active += w.active_slots
         return own, ee, active
 
+    saved_rngs = {k: r.bit_generator.state for k, r in rngs.items()}
+    # Coverage: the share of greedy evaluation decisions taken in a state the agent's table holds
+    # (an unseen state has all-zero Q values: its action is a uniform tie-break).
+    for lr in wrappers.values():
+        lr.count_states = True
+    measure(wrappers[todo[0]])
+    coverage = {d: (lr.seen / lr.asked if lr.asked else math.nan) for d, lr in wrappers.items()}
+    for lr in wrappers.values():
+        lr.count_states = False
     results: dict[str, Any] = {}
     t0 = time.perf_counter()
     for d in todo:
@@ -986,6 +1032,8 @@ def deviation_study(
         w.agent = agent
         before, ee_before, act_before = measure(w)
         w.learning, w.epsilon = True, eps
+        for k, r in rngs.items():
+            r.bit_generator.state = saved_rngs[k]
         for k in range(episodes):
             w.reset_record()
             run_episode(sim, coord, seed=train_seed(c["seed"], start + k), epsilon=eps, learn=True)
@@ -1001,6 +1049,7 @@ def deviation_study(
             "gap_significant": bool(math.isfinite(gap.ci95) and (gap.low > 0 or gap.high < 0)),
             "ee_before_mean": float(np.mean(ee_before)), "ee_after_mean": float(np.mean(ee_after)),
             "active_slots_before": act_before, "active_slots_after": act_after,
+            "eval_states_seen": coverage[d],
             "before": before, "after": after,
         }  # fmt: skip
     for name, lr in wrappers.items():
@@ -1015,6 +1064,7 @@ def deviation_study(
         "epsilon": eps,
         "agent": agent,
         "wall_s": time.perf_counter() - t0,
+        "eval_states_seen": coverage,
         "decisions": results,
     }
 
@@ -1026,11 +1076,13 @@ def deviation_markdown(res: Mapping[str, Any]) -> str:
         f"{res['trained_episodes']} training episodes). Agent {res['agent']} of each learner type "
         f"re-learns alone for {res['relearn_episodes']} episodes (epsilon {res['epsilon']:g}), "
         f"all other agents frozen greedy; own mean reward per slot on {res['eval_episodes']} "
-        "evaluation episodes, 95% t intervals (gap: paired over episodes).",
+        "evaluation episodes, 95% t intervals (gap: paired over episodes). Last column: share of "
+        "the greedy evaluation decisions (all agents) taken in a state present in the agent's "
+        "table (elsewhere all Q values are 0 and the action is a uniform tie-break).",
         "",
         "| learner | own reward before | own reward after | gap (after - before) | significant |"
-        " E^effi before → after (bit/J) |",
-        "|---|---|---|---|---|---|",
+        " E^effi before → after (bit/J) | eval states seen in training |",
+        "|---|---|---|---|---|---|---|",
     ]
     for d, r in res["decisions"].items():
         b = Estimate(r["before_mean"], r["before_ci95"], math.nan, 0)
@@ -1039,6 +1091,17 @@ def deviation_markdown(res: Mapping[str, Any]) -> str:
         lines.append(
             f"| {d.upper()} | {b.fmt(3)} | {a.fmt(3)} | {g.fmt(3)} | "
             f"{'yes' if r['gap_significant'] else 'no'} | "
-            f"{r['ee_before_mean']:.1f} → {r['ee_after_mean']:.1f} |"
+            f"{r['ee_before_mean']:.1f} → {r['ee_after_mean']:.1f} | "
+            f"{100 * r.get('eval_states_seen', math.nan):.0f}% |"
         )
+    unseen = [d.upper() for d, r in res["decisions"].items()
+              if r.get("eval_states_seen", 1.0) < 0.05]  # fmt: skip
+    if unseen:
+        lines += [
+            "",
+            f"Caution: for {', '.join(unseen)} fewer than 5% of the evaluation decisions are taken "
+            "in states seen in training, so the greedy policy there is a uniform tie-break that "
+            "re-learning cannot change (new states every slot): a zero gap for these learners "
+            "says that the tables do not generalise, not that the policy is an equilibrium.",
+        ]
     return "\n".join(lines) + "\n"
