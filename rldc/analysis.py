@@ -937,7 +937,7 @@ def load_trained(run_dir: str | Path):
     """(plain config, simulator, coordinator, rngs, checkpoint state) of a finished run."""
     from rldc import checkpoint as ckpt
     from rldc.config import validate
-    from rldc.experiment import CHECKPOINT, RESUMABLE_KEYS, build
+    from rldc.experiment import CHECKPOINT, build, run_meta
 
     run = Path(run_dir)
     src = run / "config.json"
@@ -948,7 +948,7 @@ def load_trained(run_dir: str | Path):
     data = json.loads(src.read_text())
     c = validate(data.get("config", data) if src.name == SUMMARY else data)
     sim, coord, rngs = build(c, "cpu")
-    meta = {"fingerprint": ckpt.config_fingerprint(c, ignore=RESUMABLE_KEYS)}
+    meta = run_meta(c)
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=meta)
     coord.load_state_dict(payload["coordinator"])
     return c, sim, coord, rngs, payload["state"]

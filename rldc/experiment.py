@@ -178,7 +178,8 @@ def ci95(values: list[float]) -> float:
     return float(1.96 * np.std(values, ddof=1) / math.sqrt(len(values)))
 
 
-def _meta(c: dict[str, Any]) -> dict[str, Any]:
+def run_meta(c: dict[str, Any]) -> dict[str, Any]:
+    """Checkpoint metadata: the fingerprint of the settings a resumed run must share."""
     return {"fingerprint": ckpt.config_fingerprint(c, ignore=RESUMABLE_KEYS)}
 
 
@@ -205,10 +206,9 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     device = resolve_device(c["device"])
-    if c["learner"]["kind"] == "dqn":
-        import torch
+    import torch
 
-        torch.set_num_threads(c["threads"])
+    torch.set_num_threads(c["threads"])
     sim, coord, rngs = build(c, device)
     # Evaluation always runs single environments on the evaluation seeds, whatever train.batch_envs.
     esim = Simulator(sim.sc, batch_size=1, seed=0)
@@ -219,7 +219,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     resumed = False
     if tr["resume"]:
         path = Path(tr["resume"]) / CHECKPOINT
-        _, payload = ckpt.load_checkpoint(path, expect_meta=_meta(c))
+        _, payload = ckpt.load_checkpoint(path, expect_meta=run_meta(c))
         coord.load_state_dict(payload["coordinator"])
         for k, r in rngs.items():
             ckpt.set_numpy_rng_state(r, payload["rngs"][k])
@@ -250,7 +250,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             "torch_rng": ckpt.torch_rng_state(),
         }
         logger.flush()  # everything logged up to the checkpoint is on disk before it
-        ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=_meta(c))
+        ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=run_meta(c))
 
     t_mark = [t_start]
     if not resumed and ev["episodes"] > 0 and coord.learners:
@@ -343,7 +343,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None) -> dict[str, 
     sim, coord, rngs = build(c, resolve_device(c["device"]))
     sim = Simulator(sim.sc, batch_size=1, seed=0)
     coord = coord.on(sim)
-    _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=_meta(c))
+    _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
     coord.load_state_dict(payload["coordinator"])
     n = c["eval"]["episodes"] if episodes is None else episodes
     values = evaluate(sim, coord, n, rngs)
