@@ -75,6 +75,7 @@ class DQNLearnerConfig(LearnerConfig):
     storage: str = "memory"
     view: int = 2  # egocentric map radius, in the decision's own cells (features.py)
     reward_norm: str = "rms"  # per-decision running-RMS reward scaling, or "none"
+    checkpoint_replay: bool = True  # false: lean checkpoints (a resume restarts the replay empty)
 
 
 @dataclass

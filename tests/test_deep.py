@@ -345,3 +345,29 @@ def test_resumed_dqn_run_matches_an_uninterrupted_one(tmp_path: Path) -> None:
         assert ha["counters"] == hb["counters"] and ha["counters"]["n_updates"] > 0
         for k, v in ha["net"].items():
             assert torch.equal(v, hb["net"][k])
+
+
+def test_lean_checkpoint_omits_the_replay(make_cfg, tmp_path) -> None:
+    """learner.checkpoint_replay=false: networks and counters saved, replay contents not."""
+    import torch
+
+    from rldc.checkpoint import load_checkpoint
+    from rldc.experiment import train
+
+    common = (
+        "learner=dqn",
+        "learner.warmup=20",
+        "learner.batch_size=16",
+        "learner.buffer_size=500",
+    )
+    train(make_cfg(*common), tmp_path / "full")
+    train(make_cfg(*common, "learner.checkpoint_replay=false"), tmp_path / "lean")
+    full = (tmp_path / "full" / "checkpoint.pt").stat().st_size
+    lean = (tmp_path / "lean" / "checkpoint.pt").stat().st_size
+    assert lean < full
+    _, a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    _, b = load_checkpoint(tmp_path / "lean" / "checkpoint.pt")
+    for d, la in a["coordinator"]["learners"].items():
+        lb = b["coordinator"]["learners"][d]
+        for k, v in la["head"]["net"].items():
+            assert torch.equal(v, lb["head"]["net"][k])  # same training, same weights

@@ -82,6 +82,8 @@ def decision_seed(seed: int, name: str) -> int:
 class DQNLearner:
     """One decision's learner: a DQN head shared by its ``n_agents`` agents (Learner protocol)."""
 
+    checkpoint_replay: bool = True  # False: checkpoints omit the replay contents (much smaller)
+
     def __init__(
         self,
         name: str,
@@ -231,7 +233,7 @@ class DQNLearner:
             "format": _FORMAT,
             "decision": self.name,
             "n_agents": self.n_agents,
-            "head": self.head.state_dict(),
+            "head": self.head.state_dict(include_replay=self.checkpoint_replay),
             "reward_norm": {"mode": self.reward_norm, "sum_sq": self._sum_sq, "count": self._count},
         }
 
@@ -259,13 +261,15 @@ class DQNFactory:
         self.view = int(self.cfg["view"])
         self.reward_norm = str(self.cfg.get("reward_norm", "rms"))
         self.head_cfg = dqn_config(self.cfg)  # validates once, before any learner is built
-        self._enc: tuple[Simulator, FeatureEncoder] | None = None
+        self.checkpoint_replay = bool(self.cfg.get("checkpoint_replay", True))
+        self._enc: dict[int, tuple[Simulator, FeatureEncoder]] = {}
 
     def encoder(self, sim: Simulator) -> FeatureEncoder:
-        """The feature encoder of ``sim`` (built once per simulator)."""
-        if self._enc is None or self._enc[0] is not sim:
-            self._enc = (sim, FeatureEncoder(sim, self.view))
-        return self._enc[1]
+        """The feature encoder of ``sim`` (built once per simulator: training and evaluation)."""
+        hit = self._enc.get(id(sim))
+        if hit is None or hit[0] is not sim:
+            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim, self.view))
+        return hit[1]
 
     def state_fn(self, obs: dict[str, np.ndarray], sim: Simulator) -> dict[str, np.ndarray]:
         """Per-decision features (B, n_agents, F) of an observation."""
@@ -273,7 +277,7 @@ class DQNFactory:
 
     def __call__(self, decision: Any, sim: Simulator) -> DQNLearner:
         enc = self.encoder(sim)
-        return DQNLearner(
+        learner = DQNLearner(
             decision.name,
             decision.n_agents,
             decision.n_actions,
@@ -283,6 +287,8 @@ class DQNFactory:
             device=self.device,
             reward_norm=self.reward_norm,
         )
+        learner.checkpoint_replay = self.checkpoint_replay
+        return learner
 
 
 def make_dqn_factory(cfg: dict[str, Any], seed: int, device: str = "cpu") -> DQNFactory:
