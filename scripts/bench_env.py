@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from rldc.algos.rules import random_actions as _random_actions  # noqa: E402
 from rldc.envs.reference import reference_from_record  # noqa: E402
 from rldc.envs.simulator import Simulator  # noqa: E402
 from rldc.scenario import Scenario  # noqa: E402
@@ -71,13 +72,7 @@ class Row:
 
 
 def random_actions(sim: Simulator, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    out = {}
-    for key in ("ap", "lt", "dc", "ft", "td"):
-        m = sim.masks[f"mask_{key}"]
-        out[key] = np.argmax(rng.random(m.shape) * m, axis=-1).astype(np.int64)
-    forced = ~sim.masks["mask_er"][..., 0]
-    out["er"] = ((rng.random(forced.shape) < 0.05) | forced).astype(np.int64)
-    return out
+    return _random_actions(sim, rng, p_return=0.05)
 
 
 def check_equal(sc: Scenario, rec: dict[str, Any], td: np.ndarray, b: int, ref: dict) -> bool:

@@ -13,6 +13,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rldc.algos.rules import random_actions as _random_actions
 from rldc.envs.simulator import MOVES, Simulator
 from rldc.scenario import Scenario
 
@@ -58,13 +59,7 @@ def scenarios(draw: st.DrawFn, no_swarm: bool = False) -> Scenario:
 
 
 def random_actions(sim: Simulator, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    out = {}
-    for key in ("ap", "lt", "dc", "ft", "td"):
-        m = sim.masks[f"mask_{key}"]
-        out[key] = np.argmax(rng.random(m.shape) * m, axis=-1).astype(np.int64)
-    forced = ~sim.masks["mask_er"][..., 0]
-    out["er"] = ((rng.random(forced.shape) < 0.1) | forced).astype(np.int64)
-    return out
+    return _random_actions(sim, rng, p_return=0.1)
 
 
 def legal_moves(cells: np.ndarray, occupied: set, side: int) -> np.ndarray:

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from rldc.algos.rules import random_actions
 from rldc.envs.reference import reference_from_record
 from rldc.envs.simulator import MOVES, Simulator
 from rldc.scenario import Scenario
@@ -861,15 +862,6 @@ def test_leader_never_spends_more_than_its_battery_at_low_speed():
 
 
 # --------------------------------------------------------------------------- batch, seeds
-def random_actions(sim: Simulator, rng: np.random.Generator, p_return: float = 0.05) -> dict:
-    """Uniform random actions among the masked-valid ones (returns with probability p_return)."""
-    out = {}
-    for key in ("ap", "lt", "dc", "ft", "td"):
-        m = sim.masks[f"mask_{key}"]
-        out[key] = np.argmax(rng.random(m.shape) * m, axis=-1).astype(np.int64)
-    forced = ~sim.masks["mask_er"][..., 0]
-    out["er"] = ((rng.random(forced.shape) < p_return) | forced).astype(np.int64)
-    return out
 
 
 def test_same_seed_same_batch_and_independent_envs():

@@ -22,6 +22,19 @@ def random_valid(mask: NDArray[np.bool_], rng: np.random.Generator) -> NDArray[n
     return np.argmax(rng.random(mask.shape) * mask, axis=-1)
 
 
+def random_actions(
+    sim: Simulator, rng: np.random.Generator, p_return: float = 0.05
+) -> dict[str, NDArray[np.int64]]:
+    """Simulator actions drawn uniformly among the valid ones, except ER: return with probability
+    ``p_return`` (or when forced). Uniform ER would send leaders home every other slot."""
+    out = {
+        key: random_valid(sim.masks[f"mask_{key}"], rng) for key in ("ap", "lt", "dc", "ft", "td")
+    }
+    forced = ~sim.masks["mask_er"][..., 0]
+    out["er"] = ((rng.random(forced.shape) < p_return) | forced).astype(np.int64)
+    return out
+
+
 def _masked_argmax(score: NDArray, mask: NDArray[np.bool_], rng: np.random.Generator) -> NDArray:
     """Argmax of score over valid actions, ties broken at random."""
     noisy = np.where(mask, score + 1e-9 * rng.random(score.shape), -np.inf)
