@@ -147,6 +147,8 @@ class Coordinator:
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
         states = self.state_fn(obs, self.sim)
+        for arr in states.values():
+            arr.setflags(write=False)  # handed to several learners and slots: immutable
         self._cache = (obs, states)
         return states
 

@@ -147,7 +147,7 @@ class DQNLearner:
         rows = self._rows(state, "state")
         B = rows.shape[0] // self.n_agents
         m = self._mask_rows(mask, B)
-        obs = torch.from_numpy(np.ascontiguousarray(rows, dtype=np.float32))
+        obs = torch.from_numpy(np.array(rows, dtype=np.float32))  # copy: states are read-only
         a = self.head.act(obs, torch.from_numpy(np.ascontiguousarray(m)), float(epsilon))
         return a.cpu().numpy().astype(np.int64).reshape(B, self.n_agents)
 
@@ -157,7 +157,7 @@ class DQNLearner:
         rows = self._rows(state, "state")
         B = rows.shape[0] // self.n_agents
         m = torch.from_numpy(np.ascontiguousarray(self._mask_rows(mask, B)))
-        obs = torch.from_numpy(np.ascontiguousarray(rows, dtype=np.float32))
+        obs = torch.from_numpy(np.array(rows, dtype=np.float32))
         q = self.head.q_values(obs, m)
         return q.cpu().numpy().reshape(B, self.n_agents, self.n_actions)
 

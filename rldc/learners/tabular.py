@@ -329,6 +329,7 @@ class TabularLearner:
         rng: np.random.Generator,
     ) -> None:
         self.q = TabularQ(n_agents, n_actions, beta=beta, sigma=sigma, q_over=q_over, rng=rng)
+        self._key_cache: list[tuple[np.ndarray, list[list[bytes]]]] = []
 
     @staticmethod
     def keys(state: np.ndarray) -> list[list[bytes]]:
@@ -336,8 +337,24 @@ class TabularLearner:
         s = np.ascontiguousarray(state, dtype=np.int16)
         return [[row.tobytes() for row in env] for env in s]
 
-    def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
+    def _keys(self, state: np.ndarray) -> list[list[bytes]]:
+        """``keys`` of a state array, remembered for the last two read-only arrays seen: a slot's
+        states are used by act and update, and its next states by update and the next slot's act.
+        Writable arrays could change between calls and are never cached."""
+        if state.flags.writeable:
+            return self.keys(state)
+        cache = self._key_cache
+        for obj, keys in cache:
+            if obj is state:
+                return keys
         keys = self.keys(state)
+        cache.append((state, keys))
+        if len(cache) > 2:
+            cache.pop(0)
+        return keys
+
+    def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
+        keys = self._keys(state)
         if len(keys) == 1:
             return self.q.act(keys[0], mask[0], epsilon)[None]
         return np.stack([self.q.act(k, m, epsilon) for k, m in zip(keys, mask)])
@@ -352,7 +369,7 @@ class TabularLearner:
         active: np.ndarray,
         done: bool,
     ) -> dict[str, float]:
-        keys, next_keys = self.keys(state), self.keys(next_state)
+        keys, next_keys = self._keys(state), self._keys(next_state)
         for k, a, r, nk, nm, act in zip(keys, action, reward, next_keys, next_mask, active):
             if act.any():
                 self.q.update(k, a, r, nk, nm, act, done)
