@@ -236,12 +236,14 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     progress.update(state["episode"])
     slots_per_episode = tr["slots"] * tr["batch_envs"]
     last_eval: list[float] = state.get("last_eval", [])
-    t_start = time.perf_counter()
+    t_mark = time.perf_counter()  # wall time is accumulated into state["wall_s"] at each save
     crash_after = int(os.environ.get(CRASH_ENV, "-1"))
 
     def save() -> None:
-        state["wall_s"] += time.perf_counter() - t_mark[0]
-        t_mark[0] = time.perf_counter()
+        nonlocal t_mark
+        now = time.perf_counter()
+        state["wall_s"] += now - t_mark
+        t_mark = now
         state["last_eval"] = last_eval
         payload = {
             "state": state,
@@ -252,7 +254,6 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         logger.flush()  # everything logged up to the checkpoint is on disk before it
         ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=run_meta(c))
 
-    t_mark = [t_start]
     if not resumed and ev["episodes"] > 0 and coord.learners:
         # The untrained policy (zero tables: random tie-breaking) as the curve's starting point.
         start = evaluate(esim, ecoord, ev["episodes"], rngs)
@@ -300,7 +301,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                 os._exit(3)
     finally:
         progress.close()
-    wall = state["wall_s"] + (time.perf_counter() - t_mark[0])
+    wall = state["wall_s"] + (time.perf_counter() - t_mark)
     train_slots = state["global_step"]
     summary = {
         "eval_ee_mean": float(np.mean(last_eval)) if last_eval else 0.0,

@@ -10,24 +10,30 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from rldc.algos.coordinator import Coordinator
 from rldc.envs.simulator import Simulator
-from rldc.experiment import eval_seed, run_episode
+from rldc.experiment import ci95, eval_seed, run_episode
 from rldc.scenario import Scenario
 
+CONF = Path(__file__).resolve().parent.parent / "conf" / "algo"
+DECISIONS = ("er", "ap", "lt", "dc", "ft", "td")
+
+
+def algo_sources(name: str) -> dict[str, str]:
+    """Decision -> rule of a fixed-policy algorithm, read from its conf/algo/<name>.yaml."""
+    cfg = OmegaConf.load(CONF / f"{name}.yaml")
+    return {d: str(cfg.get(d, "learn")) for d in DECISIONS}
+
+
 POLICIES = {
-    "random": dict.fromkeys(("er", "ap", "lt", "dc", "ft", "td"), "random"),
-    "greedy": {
-        "er": "threshold",
-        "ap": "popularity",
-        "lt": "greedy",
-        "dc": "stay",
-        "ft": "greedy",
-        "td": "greedy",
-    },  # fmt: skip
+    "random": algo_sources("random"),
+    "greedy": algo_sources("greedy"),
+    # never return voluntarily, keep the placement, random-walk, always delegate
     "static": {
         "er": "never",
         "ap": "keep",
@@ -45,7 +51,7 @@ def efficiency(sc: Scenario, sources: dict[str, str], episodes: int) -> tuple[fl
     coord = Coordinator(sim, sources, None, rng=np.random.default_rng(0))
     vals = [run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False)["ee_mean"]
             for i in range(episodes)]  # fmt: skip
-    return float(np.mean(vals)), float(1.96 * np.std(vals, ddof=1) / np.sqrt(len(vals)))
+    return float(np.mean(vals)), ci95(vals)
 
 
 def main() -> None:
