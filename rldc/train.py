@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rldc.config import ConfigError, register_configs
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONFIG_DIR = str(Path(__file__).resolve().parent / "conf")
 log = logging.getLogger("rldc")
 
 

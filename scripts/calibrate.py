@@ -20,7 +20,7 @@ from rldc.envs.simulator import Simulator
 from rldc.experiment import ci95, eval_seed, run_episode
 from rldc.scenario import Scenario
 
-CONF = Path(__file__).resolve().parent.parent / "conf" / "algo"
+CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf" / "algo"
 DECISIONS = ("er", "ap", "lt", "dc", "ft", "td")
 
 

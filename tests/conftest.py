@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 
 import rldc.train  # noqa: F401  (registers the schemas and the output-path resolver)
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "rldc" / "conf")
 REPO = Path(__file__).resolve().parent.parent
 
 TINY = [

@@ -18,7 +18,7 @@ from rldc.learners.deep import DQNLearner, decision_seed, make_dqn_factory
 from rldc.learners.features import FeatureEncoder
 from rldc.scenario import Scenario
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf"
 SMALL = {"hidden": [32, 32], "warmup": 32, "batch_size": 32, "buffer_size": 2000, "utd": 1.0}
 
 
