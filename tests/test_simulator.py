@@ -159,6 +159,14 @@ def quiet_record(M: int, N: int, K: int, C: int) -> dict[str, object]:
         "e_tx_F": [0.0] * N,
         "e_ret_L": [0.0] * M,
         "qos_violated": True,
+        # every chosen action took effect (no placement is installed without a return)
+        "executed_er": [True] * M,
+        "executed_ap": [False] * M,
+        "executed_lt": [True] * M,
+        "executed_dc": [True] * N,
+        "executed_ft": [True] * N,
+        "executed_td": [True] * N,
+        "bits_to_L": [0.0] * N,
     }
 
 
@@ -249,6 +257,7 @@ def test_hand_slot_service_interference_and_delegation():
         drop_unserved=1,
         t_dele=[[0.0, t_dele, 0.0, 0.0], [0.0] * 4],
         e_tx_F=[P_F * t_dele, 0.0],
+        bits_to_L=[10e6, 0.0],  # d1's type 1, which the leader holds
         tasks=tasks,
         energy=energy,
         E_remain=[E_MAX - 40.0 - e_pro_L],
@@ -322,6 +331,7 @@ def test_hand_slot_capacity_caps_of_follower_and_leader():
         overflow_F=[own - cap_F],
         t_dele=[t_dele],
         e_tx_F=[P_F * sum(t_dele)],
+        bits_to_L=[vol_L],  # all three delegated tasks are of types the leader holds
         tasks=cap_L + cap_F,
         energy=energy,
         E_remain=[E_MAX - e_comp(cap_L) - e_pro_L],
@@ -457,6 +467,9 @@ def test_hand_slot_return_recharge_and_placement_next_slot():
         energy=energy,
         qos_violated=True,  # no hovering leader at all
         E_remain=[E_MAX],
+        executed_ap=[True],  # the new placement is installed
+        executed_lt=[False],  # a returning leader does not move
+        executed_td=[False, False],  # the leader is away: TD has no effect
     )
     check_record(rec, exp)
     # Recharged, back on its grid, and the new placement is in force for the next slot.
@@ -526,6 +539,7 @@ def test_forced_return_at_low_energy():
     assert rec["refused"][0] == 1
     assert rec["e_ret_L"][0, 0] == pytest.approx(P_FLY * d_ret / V, rel=1e-12)
     assert rec["e_ret_L"][0, 0] < need - 1.0  # the battery covered the way home
+    assert not rec["executed_er"][0, 0] and rec["executed_ap"][0, 0]  # forced: ER overridden
     assert rec["E_remain"][0, 0] == E_MAX
     np.testing.assert_array_equal(rec["leader_pos"][0], [centre((1, 2), 300.0)])
     # Choosing to return while forced is no refusal and no forced-return count.
@@ -605,9 +619,11 @@ def test_hand_slot_dc_switch_both_follower_motion_modes(motion):
         drop_lost=0 if received0 else 1,
         dc_switch=[False, True, False],
         t_dele=[[0.0, t_dele, 0.0, 0.0], [0.0] * 4, [0.0] * 4],
+        bits_to_L=[10e6, 0.0, 0.0],  # d1's type 1 to leader 0, who holds it
         e_tx_F=[P_F * t_dele, 0.0, 0.0],
         overflow_L=[0.0, 0.0],
         forced_return=[False, False],
+        executed_ft=[True, False, True],  # f1's switch skips its FT
         qos_violated=False,  # {1, 2} | {0, 3} covers all four types
         tasks=tasks,
         energy=energy,
@@ -659,6 +675,11 @@ def test_masked_actions_are_refused_and_counted():
     rec = sim.step(act(sim, lt=[MX], ft=[PX, MX]), requests=np.array([[-1]]))
     assert rec["refused"][0] == 3  # the leader's -x, f0's +x (occupied), f1's -x (occupied)
     assert rec["conflicts"][0] == 0
+    # Nothing refused took effect: no LT, no FT; DC (stay) and TD (no delegation) did.
+    assert rec["executed_lt"][0].tolist() == [False]
+    assert rec["executed_ft"][0].tolist() == [False, False]
+    assert rec["executed_dc"][0].tolist() == [True, True]
+    assert rec["executed_td"][0].tolist() == [True, True]
     np.testing.assert_array_equal(sim.leader_cell, [[[0, 1]]])
     np.testing.assert_array_equal(sim.follower_off, [[[0, 0], [1, 0]]])
     # A refused leader hovers the whole slot.
@@ -678,6 +699,7 @@ def test_leader_conflict_lowest_index_wins():
     )
     rec = sim.step(act(sim, lt=[PX, MX], ft=[PX, PX]), requests=np.array([[-1]]))
     assert rec["conflicts"][0] == 1 and rec["refused"][0] == 0
+    assert rec["executed_lt"][0].tolist() == [True, False]  # leader 1 lost the grid
     np.testing.assert_array_equal(sim.leader_cell, [[[1, 1], [2, 1]]])
     assert rec["dist_L"][0].tolist() == [300.0, 0.0]
     np.testing.assert_allclose(rec["t_hov_L"][0], [15.0, 30.0])
@@ -699,6 +721,7 @@ def test_follower_conflict_lowest_index_wins_and_arrivals_first():
     )
     rec = sim.step(act(sim, lt=[PX], ft=[PX, MX]), requests=np.array([[-1]]))
     assert rec["conflicts"][0] == 1 and rec["refused"][0] == 0
+    assert rec["executed_ft"][0].tolist() == [True, False]  # f1 lost the cell
     np.testing.assert_array_equal(sim.follower_off, [[[1, 1], [2, 1]]])
     # An arriving follower (DC switch) claims its cell before a local FT move: f1 switches to
     # swarm 1 keeping its offset (0,1); f2 in swarm 1 tries to step -x from (1,1) onto (0,1).
@@ -713,6 +736,8 @@ def test_follower_conflict_lowest_index_wins_and_arrivals_first():
     rec = sim.step(act(sim, lt=[PY, PY], dc=[0, 1, 1], ft=[PX, PX, MX]), requests=np.array([[-1]]))
     assert rec["dc_switch"][0].tolist() == [False, True, False]
     assert rec["conflicts"][0] == 1  # f2's -x onto (0,1) loses to the arrival f1
+    assert rec["executed_dc"][0].tolist() == [True, True, True]
+    assert rec["executed_ft"][0].tolist() == [True, False, False]  # f1 switched, f2 lost
     np.testing.assert_array_equal(sim.leader_of, [[0, 1, 1]])
     np.testing.assert_array_equal(sim.follower_off, [[[2, 1], [0, 1], [1, 1]]])
 
@@ -730,6 +755,8 @@ def test_dc_refusals_constraint_10():
     assert sim.masks["mask_dc"][0].tolist() == [[True, False], [True, True], [True, True]]
     rec = sim.step(act(sim, dc=[1, 1, 1], lt=[PY, PY], ft=[PX, PX, MX]), requests=np.array([[-1]]))
     assert rec["refused"][0] == 1 and not rec["dc_switch"][0].any()
+    assert rec["executed_dc"][0].tolist() == [False, True, True]  # f0's switch was refused
+    assert rec["executed_ft"][0].tolist() == [False, True, True]  # and skipped its FT
     np.testing.assert_array_equal(sim.leader_of, [[0, 1, 1]])
     # Both members of a two-follower swarm try to leave: the highest-index leaver is kept.
     sim = make(
@@ -743,6 +770,8 @@ def test_dc_refusals_constraint_10():
     rec = sim.step(act(sim, dc=[0, 0, 0], lt=[PY, PY], ft=[PX, PX, MX]), requests=np.array([[-1]]))
     assert rec["dc_switch"][0].tolist() == [False, True, False]
     assert rec["conflicts"][0] == 1 and rec["refused"][0] == 0
+    assert rec["executed_dc"][0].tolist() == [True, True, False]  # f2 was kept (constraint 10)
+    assert rec["executed_ft"][0].tolist() == [True, False, False]  # f0 (1,1) -> (2,1) only
     np.testing.assert_array_equal(sim.leader_of, [[0, 0, 1]])
     # f1 kept its offset (0,0) in swarm 0; f2 stayed in swarm 1 and, having attempted a switch,
     # skips its FT move.

@@ -622,6 +622,14 @@ class Simulator:
             td = a_td.astype(bool)
             self.follower_off = self._off_of_key.take(new_key[:, M:], axis=0)
         mover = move[:, :M]
+        # Which chosen actions took effect (the learners learn only those; docs/model.md).
+        executed = {
+            "executed_er": ~forced,  # a forced return overrides a "stay"
+            "executed_ap": eps,  # a placement is installed only on a return
+            "executed_lt": mover.copy(),  # moved as chosen (not returning, blocked or beaten)
+            "executed_dc": (a_dc == leader_of) | switch,  # stayed, or switched as chosen
+            "executed_ft": move[:, M:].copy(),  # moved as chosen inside the swarm
+        }
         k = self._k
         refused = k.A - ok.sum(axis=1)
         if ret:
@@ -717,7 +725,9 @@ class Simulator:
         cap_srv = self._cap_srv if sc.no_swarm else k.f_F
         capacity = cap_srv * np.maximum(k.zero, t_hov_srv - min_t_off)
         task_srv = np.minimum(local_bits, capacity)
+        executed["bits_to_L"] = np.zeros((B, N))  # replaced below when something is delegated
         if sc.no_swarm:
+            executed["executed_td"] = a_td == 0  # TD = 1 is refused without swarms
             phi_nc = np.zeros((B, N, C), dtype=bool)
             phi_any = False
             t_dele = np.zeros((B, N, C))
@@ -732,7 +742,9 @@ class Simulator:
             task_F = task_srv
             overflow_F = local_bits - task_F
             n_lack = cnt - held  # requests of types the follower lacks
-            tdok = td > eps.ravel()[self._lo2] if ret else td  # TD = 1 and the leader hovers
+            hovers = ~eps.ravel()[self._lo2] if ret else np.ones((B, N), dtype=bool)
+            executed["executed_td"] = hovers  # TD matters only while the (new) leader hovers
+            tdok = td & hovers if ret else td  # TD = 1 and the leader hovers
             phi_nc = n_lack.astype(bool) & tdok[..., None]
             delta = new_leader_of[:, None, :] == self._arM3  # (B, M, N)
             phi_any = bool(phi_nc.any())
@@ -745,6 +757,7 @@ class Simulator:
                 omega_of = self.omega_L.reshape(B * M, C).take(self._lo2, axis=0)
                 n_to_L = n_dele * omega_of  # delegated requests the leader can compute
                 leader_bits = (n_to_L * k.kappa).sum(axis=2)  # = (dele_bits * omega_of).sum(2)
+                executed["bits_to_L"] = leader_bits  # delegated bits the leader can compute
                 drop_leader_no_app = (n_dele - n_to_L).sum(axis=(1, 2))
                 drop_no_app = (n_lack - n_dele).sum(axis=(1, 2))
                 vol_L = np.bincount(
@@ -841,6 +854,7 @@ class Simulator:
             "qos_violated": qos_violated,
             "tasks": tasks,
             "energy": energy,
+            **executed,
         }
 
         # --- end of slot: batteries, placements (AP effective from t+1), popularity drift.
