@@ -16,7 +16,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from rldc.algos.coordinator import DECISIONS
 from rldc.algos.rules import RULES
-from rldc.rewards import AP_MODES, TD_MODES
+from rldc.rewards import GROUPS, MODES
 from rldc.scenario import Scenario
 
 
@@ -46,7 +46,7 @@ class LearnerConfig:
     sigma: float = 0.9  # discount factor (eq. 23)
     epsilon: float = 0.1  # final / constant exploration rate
     epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
-    epsilon_decay_episodes: int = 0  # ... over this many episodes (0: constant epsilon)
+    epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
 
 
 @dataclass
@@ -65,7 +65,7 @@ class DQNLearnerConfig(LearnerConfig):
     batch_size: int = 256
     buffer_size: int = 100_000
     warmup: int = 1_000
-    utd: float = 0.25
+    replay_ratio: float = 4.0  # gradient samples per stored transition, per head
     target_tau: float = 0.01
     target_update_every: int = 1
     grad_clip: float = 10.0
@@ -96,8 +96,15 @@ class EvalConfig:
 
 @dataclass
 class RewardsConfig:
-    ap: str = "cumulative"  # as printed, or "since_placement"
-    td: str = "swarm"  # aggregated reading of eq. (22), or "printed"
+    """Reward mode per decision (rldc/rewards.py MODES); groups paper, aligned, team."""
+
+    name: str = "paper"
+    er: str = GROUPS["paper"]["er"]
+    ap: str = GROUPS["paper"]["ap"]  # cumulative (as printed) or since_placement
+    lt: str = GROUPS["paper"]["lt"]
+    dc: str = GROUPS["paper"]["dc"]
+    ft: str = GROUPS["paper"]["ft"]
+    td: str = GROUPS["paper"]["td"]  # swarm: aggregated reading of eq. (22); printed
 
 
 @dataclass
@@ -124,6 +131,7 @@ def register_configs() -> None:
     cs.store(group="algo", name="algo_schema", node=AlgoConfig)
     cs.store(group="learner", name="tabular_schema", node=TabularConfig)
     cs.store(group="learner", name="dqn_schema", node=DQNLearnerConfig)
+    cs.store(group="rewards", name="rewards_schema", node=RewardsConfig)
 
 
 def _fail(key: str, value: Any, allowed: str) -> None:
@@ -170,10 +178,9 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
     for d in DECISIONS:
         if al[d] != "learn" and al[d] not in RULES[d]:
             _fail(f"algo.{d}", al[d], f"'learn' or one of {sorted(RULES[d])}")
-    if rw["ap"] not in AP_MODES:
-        _fail("rewards.ap", rw["ap"], f"one of {list(AP_MODES)}")
-    if rw["td"] not in TD_MODES:
-        _fail("rewards.td", rw["td"], f"one of {list(TD_MODES)}")
+    for d, allowed in MODES.items():
+        if rw[d] not in allowed:
+            _fail(f"rewards.{d}", rw[d], f"one of {list(allowed)}")
     kind = lr.get("kind")
     if kind not in ("tabular", "dqn"):
         _fail("learner.kind", kind, "tabular or dqn")
@@ -182,8 +189,8 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
     for key in ("epsilon", "epsilon_start"):
         if not 0.0 <= lr[key] <= 1.0:
             _fail(f"learner.{key}", lr[key], "in [0, 1]")
-    if lr["epsilon_decay_episodes"] < 0:
-        _fail("learner.epsilon_decay_episodes", lr["epsilon_decay_episodes"], "an integer >= 0")
+    if not 0.0 <= lr["epsilon_decay"] <= 1.0:
+        _fail("learner.epsilon_decay", lr["epsilon_decay"], "a fraction of the budget in [0, 1]")
     if kind == "tabular":
         if not 0.0 < lr["beta"] <= 1.0:
             _fail("learner.beta", lr["beta"], "in (0, 1]")
@@ -211,8 +218,12 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
             )
         if lr["reward_norm"] not in ("rms", "none"):
             _fail("learner.reward_norm", lr["reward_norm"], "rms or none")
-        if not lr["utd"] > 0:
-            _fail("learner.utd", lr["utd"], "> 0")
+        if not (lr["replay_ratio"] > 0 and math.isfinite(lr["replay_ratio"])):
+            _fail(
+                "learner.replay_ratio",
+                lr["replay_ratio"],
+                "> 0 (gradient samples per stored transition)",
+            )
         if not 0.0 < lr["target_tau"] <= 1.0:
             _fail("learner.target_tau", lr["target_tau"], "in (0, 1]")
         if not lr["grad_clip"] > 0:

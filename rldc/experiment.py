@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ from rldc.algos.coordinator import DECISIONS, Coordinator, Decision
 from rldc.config import scenario_from_cfg, validate
 from rldc.envs.simulator import Simulator
 from rldc.logging import Progress, RunLogger, custom_scalars_layout, write_json_atomic
+from rldc.metrics import RecordMeans
 
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
@@ -85,7 +87,7 @@ def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: st
                 q_over=lr["q_over"], rng=rng,
             )  # fmt: skip
 
-        tabular.state_fn = STATE_FNS[lr["state"]]
+        tabular.state_fn = STATE_FNS[lr["state"]]  # type: ignore[attr-defined]
         return tabular
     from rldc.learners.deep import make_dqn_factory
 
@@ -103,38 +105,50 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
     }
     sources = {d: c["algo"][d] for d in DECISIONS}
     factory = make_learner_factory(c, rngs["learners"], device)
-    extra = {"state_fn": factory.state_fn} if hasattr(factory, "state_fn") else {}
+    rewards = {d: c["rewards"][d] for d in DECISIONS}
     coord = Coordinator(
-        sim, sources, factory, rng=rngs["rules"], ap_reward=c["rewards"]["ap"],
-        td_reward=c["rewards"]["td"], **extra,
-    )  # fmt: skip
+        sim, sources, factory, rng=rngs["rules"], rewards=rewards, state_fn=factory.state_fn
+    )
     return sim, coord, rngs
 
 
-def epsilon_at(lr: dict[str, Any], episode: int) -> float:
-    """Linear schedule from epsilon_start to epsilon over epsilon_decay_episodes."""
-    n = lr["epsilon_decay_episodes"]
-    if n <= 0:
+def epsilon_at(lr: dict[str, Any], slot: int, total_slots: int) -> float:
+    """Linear schedule from epsilon_start to epsilon over the first ``epsilon_decay`` fraction of
+    the training budget (``slot`` of ``total_slots``, counted per environment), then constant."""
+    span = lr["epsilon_decay"] * total_slots
+    if span <= 0:
         return float(lr["epsilon"])
-    frac = min(1.0, episode / n)
+    frac = min(1.0, slot / span)
     return float(lr["epsilon_start"] + frac * (lr["epsilon"] - lr["epsilon_start"]))
 
 
 def run_episode(
-    sim: Simulator, coord: Coordinator, *, seed: int, epsilon: float, learn: bool
+    sim: Simulator,
+    coord: Coordinator,
+    *,
+    seed: int,
+    epsilon: float | Callable[[int], float],
+    learn: bool,
 ) -> dict[str, Any]:
-    """Play one episode of T slots in every environment; update the learners when ``learn``."""
+    """Play one episode of T slots in every environment; update the learners when ``learn``.
+
+    ``epsilon``: a rate, or a function of the episode's slot t giving it. Returns the episode's
+    E^effi (time average and Algorithm 1's sum), the mean learner metrics and the ``record/...``
+    per-slot means (:mod:`rldc.metrics`)."""
     obs = sim.reset(seed=seed)
     coord.reset()
     T = sim.sc.T
     ee = np.zeros((T, sim.B))
     sums: dict[str, float] = {}
     counts: dict[str, int] = {}
+    rec_means = RecordMeans(sim.sc.kappa)
+    eps_of = epsilon if callable(epsilon) else (lambda t: epsilon)
     for t in range(T):
-        actions, states = coord.act(obs, epsilon)
+        actions, states = coord.act(obs, eps_of(t))
         record = sim.step(actions)
         next_obs = sim.observe()
         ee[t] = record["ee"]
+        rec_means.add(record)
         if learn:
             metrics = coord.update(obs, states, actions, record, next_obs, done=t == T - 1)
             for k, v in metrics.items():
@@ -146,6 +160,19 @@ def run_episode(
         "ee_sum": float(ee.sum(axis=0).mean()),  # Algorithm 1's per-episode sum
     }
     out["rewards"] = {k: sums[k] / counts[k] for k in sums}
+    serving = sim.N + (sim.M if sim.sc.no_swarm else 0)
+    out["record"] = rec_means.means(serving)
+    return out
+
+
+def learner_stats(coord: Coordinator, prefix: str) -> dict[str, float]:
+    """``<prefix>/<stat>_<decision>`` of every learner offering ``stats()`` (tabular: the share
+    of decisions taken in unseen states since the last call)."""
+    out: dict[str, float] = {}
+    for d, learner in coord.learners.items():
+        stats = getattr(learner, "stats", None)
+        if stats is not None:
+            out.update({f"{prefix}/{k}_{d}": v for k, v in stats().items()})
     return out
 
 
@@ -157,18 +184,26 @@ def evaluate(
     The policy's generators (tie-breaking, fixed rules) are re-seeded per evaluation episode and
     restored afterwards, so evaluation is reproducible and leaves training untouched.
     """
+    return [r["ee_mean"] for r in evaluate_episodes(sim, coord, episodes, rngs)]
+
+
+def evaluate_episodes(
+    sim: Simulator, coord: Coordinator, episodes: int, rngs: dict[str, np.random.Generator]
+) -> list[dict[str, Any]]:
+    """:func:`evaluate` returning each episode's :func:`run_episode` result (with the
+    ``record/...`` means). Greedy DQN heads draw nothing from their generators at epsilon 0,
+    so every generator of the training run is left as it was (tested)."""
     saved = {k: r.bit_generator.state for k, r in rngs.items()}
-    values = []
+    out = []
     try:
         for i in range(episodes):
             for j, r in enumerate(rngs.values()):
                 r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
-            res = run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False)
-            values.append(res["ee_mean"])
+            out.append(run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False))
     finally:
         for k, r in rngs.items():
             r.bit_generator.state = saved[k]
-    return values
+    return out
 
 
 def ci95(values: list[float]) -> float:
@@ -196,6 +231,9 @@ LAYOUT = {
         "energy efficiency (bit/J)": ["charts/ee_episode", "eval/ee"],
         "rewards": ["rewards/.*"],
         "learners": ["tables/.*", "losses/.*", "q/.*", "grad_norm/.*", "replay/.*"],
+        "policy (per slot)": ["record/.*"],
+        "executed share": ["executed/.*"],
+        "unseen tabular states": ["unseen/.*", "eval_unseen/.*"],
     }
 }
 
@@ -254,14 +292,38 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         logger.flush()  # everything logged up to the checkpoint is on disk before it
         ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=run_meta(c))
 
+    # The exploration schedule's budget (slots per environment) is the one the run started with:
+    # extending a finished run (a larger train.episodes on resume) keeps its schedule.
+    total_slots = state.setdefault("budget_slots", tr["episodes"] * tr["slots"])
+
+    def run_eval(step: int, episode: int) -> list[float]:
+        """Evaluate, log eval/ee, the greedy policy's record/... means and (tabular) the share
+        of its decisions in unseen states; append to the eval history."""
+        train_stats = learner_stats(coord, "unseen")  # the training decisions so far
+        results = evaluate_episodes(esim, ecoord, ev["episodes"], rngs)
+        values = [r["ee_mean"] for r in results]
+        scalars = {"eval/ee": float(np.mean(values)), **learner_stats(coord, "eval_unseen")}
+        for key in results[0]["record"]:
+            scalars[f"eval_{key}"] = float(np.mean([r["record"][key] for r in results]))
+        logger.scalars(step, scalars)
+        if train_stats and step > 0:
+            logger.scalars(step, train_stats)
+        wall = state["wall_s"] + (time.perf_counter() - t_mark)
+        state["eval_history"].append([episode, float(np.mean(values)), step])
+        state.setdefault("eval_wall_s", []).append(wall)  # wall seconds at each evaluation
+        return values
+
     if not resumed and ev["episodes"] > 0 and coord.learners:
         # The untrained policy (zero tables: random tie-breaking) as the curve's starting point.
-        start = evaluate(esim, ecoord, ev["episodes"], rngs)
-        logger.scalars(0, {"eval/ee": float(np.mean(start))})
-        state["eval_history"].append([0, float(np.mean(start))])
+        run_eval(0, 0)
     try:
         for episode in range(state["episode"], tr["episodes"]):
-            epsilon = epsilon_at(c["learner"], episode)
+            first = episode * tr["slots"]
+            lr = c["learner"]
+
+            def epsilon(t: int, first: int = first, lr: dict = lr) -> float:
+                return epsilon_at(lr, first + t, total_slots)
+
             t0 = time.perf_counter()
             res = run_episode(
                 sim,
@@ -278,21 +340,16 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                 scalars = {
                     "charts/ee_episode": res["ee_mean"],
                     "charts/ee_sum": res["ee_sum"],
-                    "charts/epsilon": epsilon,
+                    "charts/epsilon": epsilon(tr["slots"] - 1),
                     "charts/sps": slots_per_episode / dt,
                     **res["rewards"],
+                    **res["record"],
                 }
-                sizes = coord.table_sizes()
-                if c["learner"]["kind"] == "tabular":
-                    scalars.update({f"tables/{d}": n for d, n in sizes.items()})
-                elif sizes:
-                    scalars["charts/replay_size"] = sum(sizes.values())
+                scalars.update({f"tables/{d}": n for d, n in coord.table_sizes().items()})
                 logger.scalars(step, scalars)
             if (episode + 1) % ev["every"] == 0 or episode + 1 == tr["episodes"]:
                 if ev["episodes"] > 0:
-                    last_eval = evaluate(esim, ecoord, ev["episodes"], rngs)
-                    logger.scalars(step, {"eval/ee": float(np.mean(last_eval))})
-                    state["eval_history"].append([episode + 1, float(np.mean(last_eval))])
+                    last_eval = run_eval(step, episode + 1)
             progress.update(1, ee=res["ee_mean"])
             every = tr["checkpoint_every"]
             if (every and (episode + 1) % every == 0) or episode + 1 == tr["episodes"]:
@@ -309,7 +366,8 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         "eval_ee_ci95": ci95(last_eval),
         "eval_ee": [float(x) for x in last_eval],
         "eval_episodes": len(last_eval),
-        "eval_history": state["eval_history"],
+        "eval_history": state["eval_history"],  # [episode, eval E^effi, env-slots]
+        "eval_wall_s": state.get("eval_wall_s", []),
         "train_episodes": state["episode"],
         "train_slots": train_slots,
         "wall_s": wall,

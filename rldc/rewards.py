@@ -12,7 +12,25 @@ from numpy.typing import NDArray
 from rldc.scenario import Scenario
 
 AP_MODES = ("cumulative", "since_placement")
-TD_MODES = ("swarm", "printed")
+TD_MODES = ("swarm", "printed", "follower", "team")
+ER_MODES = ("printed", "swarm", "team")
+LT_MODES = ("printed", "swarm", "team")
+DC_MODES = ("team", "follower")
+FT_MODES = ("printed", "follower", "team")
+MODES = {"er": ER_MODES, "ap": AP_MODES, "lt": LT_MODES, "dc": DC_MODES, "ft": FT_MODES,
+         "td": TD_MODES}  # fmt: skip
+# Named reward groups (the Hydra ``rewards`` group): decision -> mode.
+GROUPS: dict[str, dict[str, str]] = {
+    # As printed: eq. (18)-(22) and r^DC = E^effi (the tabular reproduction uses it).
+    "paper": {"er": "printed", "ap": "cumulative", "lt": "printed", "dc": "team",
+              "ft": "printed", "td": "swarm"},
+    # Beyond the paper: every reward moves with the objective (docs/deep.md).
+    "aligned": {"er": "swarm", "ap": "since_placement", "lt": "swarm", "dc": "follower",
+                "ft": "follower", "td": "follower"},
+    # Beyond the paper: every decision is rewarded with the slot's E^effi.
+    "team": {"er": "team", "ap": "since_placement", "lt": "team", "dc": "team",
+             "ft": "team", "td": "team"},
+}  # fmt: skip
 
 Float = NDArray[np.float64]
 
@@ -21,6 +39,42 @@ def _ratio(num: Float, den: Float) -> Float:
     """num / den with 0 where den == 0 (an idle UAV earns 0, never NaN)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def team(rec: dict[str, np.ndarray], n: int) -> Float:
+    """E^effi(t) (bit/J) for each of n agents: the objective of P1 itself."""
+    return np.broadcast_to(rec["ee"][:, None], (rec["ee"].shape[0], n)).astype(np.float64)
+
+
+def leader_share(rec: dict[str, np.ndarray]) -> Float:
+    """Bits each follower's delegation got computed by its leader (B, N): the leader's task
+    split in proportion to the computable bits each follower sent (eq. 6 caps it)."""
+    delta = rec["delta"].astype(np.float64)  # (B, M, N)
+    sent = rec["bits_to_L"]  # (B, N)
+    vol = np.einsum("bmn,bn->bm", delta, sent)
+    frac = _ratio(rec["task_L"], vol)  # computed share of the volume, per leader
+    return sent * np.einsum("bmn,bm->bn", delta, frac)
+
+
+def follower_efficiency(rec: dict[str, np.ndarray], sc: Scenario) -> Float:
+    """A follower's own efficiency counting what delegation changes (bit/J): its tasks plus
+    the bits its leader computed for it, over its propulsion, computing and transmit energy
+    plus the leader's computing energy for its bits."""
+    share = leader_share(rec)
+    tx = sc.p_F * rec["t_dele"].sum(axis=2)
+    e = rec["e_comp_F"] + rec["e_pro_F"] + tx + sc.xi * sc.f_L**2 * share
+    return _ratio(rec["task_F"] + share, e)
+
+
+def swarm_efficiency(rec: dict[str, np.ndarray], sc: Scenario) -> Float:
+    """Each leader's swarm efficiency (bit/J): tasks of the leader and its followers over
+    their whole energy this slot, the leader's return flight (E^ret) included."""
+    delta = rec["delta"].astype(np.float64)
+    tx = sc.p_F * rec["t_dele"].sum(axis=2)
+    tasks = rec["task_L"] + np.einsum("bmn,bn->bm", delta, rec["task_F"])
+    e_F = rec["e_comp_F"] + rec["e_pro_F"] + tx
+    e = rec["e_comp_L"] + rec["e_pro_L"] + rec["e_ret_L"] + np.einsum("bmn,bn->bm", delta, e_F)
+    return _ratio(tasks, e)
 
 
 def reward_er(rec: dict[str, np.ndarray]) -> Float:
@@ -38,7 +92,7 @@ def reward_lt(rec: dict[str, np.ndarray]) -> Float:
 
 def reward_dc(rec: dict[str, np.ndarray], N: int) -> Float:
     """r^DC = E^effi(t) for every follower."""
-    return np.broadcast_to(rec["ee"][:, None], (rec["ee"].shape[0], N)).astype(np.float64)
+    return team(rec, N)
 
 
 def reward_ft(rec: dict[str, np.ndarray], sc: Scenario) -> Float:
@@ -60,6 +114,8 @@ def reward_td(rec: dict[str, np.ndarray], sc: Scenario, mode: str = "swarm") -> 
         own_eL = np.einsum("bmn,bm->bn", delta, e_L)
         tx = sc.p_F * rec["t_dele"].sum(axis=2)
         return _ratio(task_F + own_L, tx + e_F + own_eL)
+    if mode in ("follower", "team"):
+        return follower_efficiency(rec, sc) if mode == "follower" else team(rec, task_F.shape[1])
     if mode == "printed":
         # term[b,m,n,c] = (Task_F + d Task_L) / (p_F T_dele + xi f^2 Task_F + d xi f^2 Task_L)
         tx = sc.p_F * delta[..., None] * rec["t_dele"][:, None, :, :]  # (B, M, N, C)
@@ -67,6 +123,45 @@ def reward_td(rec: dict[str, np.ndarray], sc: Scenario, mode: str = "swarm") -> 
         den = tx + e_F[:, None, :, None] + (delta * e_L[:, :, None])[..., None]
         return _ratio(num, den).sum(axis=(1, 3))
     raise ValueError(f"rewards.td={mode!r}: must be one of {TD_MODES}")
+
+
+def decision_rewards(
+    rec: dict[str, np.ndarray], sc: Scenario, modes: dict[str, str], ap: APReward
+) -> dict[str, Float]:
+    """The six decisions' rewards of one slot under ``modes`` (decision -> mode, see GROUPS).
+
+    ``ap`` holds the AP bookkeeping (its own mode) and is advanced by one slot.
+    """
+    M, N = rec["task_L"].shape[1], rec["task_F"].shape[1]
+    swarm = swarm_efficiency(rec, sc) if "swarm" in (modes["er"], modes["lt"]) else None
+    uses_foll = "follower" in (modes["dc"], modes["ft"], modes["td"])
+    foll = follower_efficiency(rec, sc) if uses_foll else None
+
+    def leader(mode: str, printed: Float | None) -> Float:
+        return {"printed": printed, "swarm": swarm}.get(mode, team(rec, M))  # type: ignore[return-value]
+
+    out = {
+        "er": leader(modes["er"], reward_er(rec) if modes["er"] == "printed" else None),
+        "ap": ap.observe(rec),
+        "lt": leader(modes["lt"], reward_lt(rec) if modes["lt"] == "printed" else None),
+        "dc": foll if modes["dc"] == "follower" else team(rec, N),
+        "ft": (
+            reward_ft(rec, sc)
+            if modes["ft"] == "printed"
+            else foll
+            if modes["ft"] == "follower"
+            else team(rec, N)
+        ),  # fmt: skip
+        "td": foll if modes["td"] == "follower" else reward_td(rec, sc, modes["td"]),
+    }
+    return out  # type: ignore[return-value]
+
+
+def check_modes(modes: dict[str, str]) -> None:
+    """Raise ValueError naming the first decision whose reward mode is unknown."""
+    for d, allowed in MODES.items():
+        if modes.get(d) not in allowed:
+            raise ValueError(f"rewards.{d}={modes.get(d)!r}: must be one of {list(allowed)}")
 
 
 class APReward:

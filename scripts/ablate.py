@@ -3,7 +3,8 @@
     python scripts/ablate.py --run [--preset ablation_quick] [OVERRIDE ...]  # run, summarise
     python scripts/ablate.py runs/sweeps/ablation                             # summarise only
 
-The sweep (rldc/conf/experiment/ablation.yaml) replaces each learned decision in turn by a fixed rule
+The sweep (rldc/conf/experiment/ablation.yaml) replaces each learned decision in turn by a fixed
+rule
 (er=threshold, ap=popularity, lt=random, dc=stay, ft=random, td=always, td=never) next to the
 full RLDC, over training seeds. The summary is the change in efficiency vs the full RLDC, paired
 over seeds with a 95% t interval: ``<name>.csv``, a bar chart ``<name>.png`` (into ``--out``,

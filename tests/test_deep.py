@@ -19,7 +19,13 @@ from rldc.learners.features import FeatureEncoder
 from rldc.scenario import Scenario
 
 CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf"
-SMALL = {"hidden": [32, 32], "warmup": 32, "batch_size": 32, "buffer_size": 2000, "utd": 1.0}
+SMALL = {
+    "hidden": [32, 32],
+    "warmup": 32,
+    "batch_size": 32,
+    "buffer_size": 2000,
+    "replay_ratio": 4.0,
+}
 
 
 def _rollout(sim: Simulator, coord: Coordinator, slots: int, epsilons=(0.0, 0.5, 1.0)):
@@ -163,7 +169,7 @@ def test_learns_the_optimal_policy_of_a_one_step_problem() -> None:
     n_agents, n_actions, B = 4, 5, 8
     table = np.array([[1.0, 3.0, 2.0, 5.0, 4.0], [5.0, 1.0, 4.0, 2.0, 3.0]]) * 1000.0
     cfg = {"hidden": [32], "lr": 1e-2, "warmup": 64, "batch_size": 64, "buffer_size": 4000,
-           "utd": 1.0, "target_tau": 0.1}  # fmt: skip
+           "replay_ratio": 32.0, "target_tau": 0.1}  # fmt: skip
     lr = DQNLearner("toy", n_agents, n_actions, 3, cfg, seed=0)
 
     def draw(n):
@@ -328,7 +334,9 @@ def test_resumed_dqn_run_matches_an_uninterrupted_one(tmp_path: Path) -> None:
 
     # eval.every=1: both runs evaluate after episode 1 (evaluation draws from the same streams)
     over = [o for o in BASE if not o.startswith(("train.episodes", "learner.warmup"))]
-    over += ["eval.every=1", "learner.warmup=20"]
+    # A constant epsilon: the decay schedule is fixed by the budget a run starts with, so only
+    # then is extending a 1-episode run the same as a 2-episode run.
+    over += ["eval.every=1", "learner.warmup=20", "learner.epsilon_decay=0"]
     full = train(_cfg(over + ["train.episodes=2"]), tmp_path / "full")
     train(_cfg(over + ["train.episodes=1"]), tmp_path / "part")
     resumed = train(

@@ -26,7 +26,13 @@ DEVICES = [
     ),
 ]
 
-SMALL = {"hidden": (32, 32), "batch_size": 32, "buffer_size": 512, "warmup": 64, "utd": 1.0}
+SMALL = {
+    "hidden": (32, 32),
+    "batch_size": 32,
+    "buffer_size": 512,
+    "warmup": 64,
+    "replay_ratio": 3.2,
+}
 
 
 def _random_batch(g: torch.Generator, n: int, obs_dim: int, n_actions: int) -> dict:
@@ -65,7 +71,7 @@ def _fill(head: DQNHead, calls: int, n: int, seed: int = 1) -> None:
         ("warmup", 10**9),
         ("hidden", (0,)),
         ("eps_end", 2.0),
-        ("utd", -1.0),
+        ("replay_ratio", -1.0),
         ("replay", "nope"),
         ("storage", "memmap"),
         ("huber_delta", 0.0),
@@ -151,28 +157,48 @@ def test_masked_double_dqn_target_by_hand(double: bool) -> None:
     # online Q(s'=[1, 0]) = [1, 3, 2]; target Q(s'=[1, 0]) = [10, 20, 30]
     _set_linear(head, [[1, 0], [3, 0], [2, 0]], [0, 0, 0], [[10, 0], [20, 0], [30, 0]], [0, 0, 0])
     s1 = [1.0, 0.0]
-    next_obs = torch.tensor([s1, s1, s1, s1, s1])
+    next_obs = torch.tensor([s1] * 6)
     next_mask = torch.tensor(
         [
             [True, True, True],  # double: online argmax a=1 -> 20; plain: target argmax a=2 -> 30
             [True, False, True],  # double: a=2 (online 2 > 1) -> 30; plain: a=2 -> 30
             [True, False, False],  # only a=0 -> 10
             [False, False, False],  # no valid action -> bootstrap 0
-            [True, True, True],  # done -> bootstrap 0
+            [True, True, True],  # terminal (discount 0) -> bootstrap 0
+            [True, True, True],  # a two-slot transition: discount gamma^2 = 0.25
         ]
     )
-    done = torch.tensor([False, False, False, False, True])
-    reward = torch.tensor([1.0, -1.0, 0.5, 3.0, 4.0])
-    y = head.td_target(reward, next_obs, next_mask, done)
+    discount = torch.tensor([0.5, 0.5, 0.5, 0.5, 0.0, 0.25])
+    reward = torch.tensor([1.0, -1.0, 0.5, 3.0, 4.0, 1.0])
+    y = head.td_target(reward, next_obs, next_mask, discount)
     first = 20.0 if double else 30.0
     expected = torch.tensor(
-        [2 * 1 + 0.5 * first, 2 * -1 + 0.5 * 30, 2 * 0.5 + 0.5 * 10, 2 * 3.0, 2 * 4.0]
-    )
+        [2 * 1 + 0.5 * first, 2 * -1 + 0.5 * 30, 2 * 0.5 + 0.5 * 10, 2 * 3.0, 2 * 4.0,
+         2 * 1 + 0.25 * first]
+    )  # fmt: skip
     torch.testing.assert_close(y, expected)
 
 
+def test_store_discount_is_gamma_to_the_steps() -> None:
+    head = DQNHead(2, 2, DQNConfig(hidden=(), gamma=0.5, batch_size=1, buffer_size=8, warmup=1))
+    n = 4
+    head.store(
+        torch.zeros(n, 2), torch.zeros(n, dtype=torch.int64), torch.zeros(n), torch.zeros(n, 2),
+        torch.ones(n, 2, dtype=torch.bool), torch.tensor([False, False, True, False]),
+        steps=torch.tensor([1, 3, 2, 2]),
+    )  # fmt: skip
+    got = head._replay.contents()["discount"]
+    torch.testing.assert_close(got, torch.tensor([0.5, 0.125, 0.0, 0.25]))
+    with pytest.raises(ValueError, match="steps"):
+        head.store(
+            torch.zeros(1, 2), torch.zeros(1, dtype=torch.int64), torch.zeros(1),
+            torch.zeros(1, 2), torch.ones(1, 2, dtype=torch.bool), torch.tensor([False]),
+            steps=torch.tensor([0]),
+        )  # fmt: skip
+
+
 def test_first_update_loss_by_hand() -> None:
-    cfg = DQNConfig(hidden=(), gamma=0.5, batch_size=1, buffer_size=1, warmup=1, utd=1.0)
+    cfg = DQNConfig(hidden=(), gamma=0.5, batch_size=1, buffer_size=1, warmup=1, replay_ratio=1.0)
     head = DQNHead(2, 3, cfg)
     _set_linear(head, [[1, 0], [3, 0], [2, 0]], [0, 0, 0], [[10, 0], [20, 0], [30, 0]], [0, 0, 0])
     # Q(s=[0, 1], a=0) = 0; target = 1 + 0.5 * Q_t(s', argmax_online valid) = 1 + 0.5 * 20 = 11
@@ -196,7 +222,7 @@ def test_hand_loss_matches_torchrl_dqnloss() -> None:
     _fill(head, 8, 32)
     head.update(steps=20)  # online != target
     b = head._replay.sample(128)
-    y = head.td_target(b["reward"], b["next_obs"], b["next_mask"], b["done"])
+    y = head.td_target(b["reward"], b["next_obs"], b["next_mask"], b["discount"])
     q = head.net(b["obs"]).gather(1, b["action"][:, None]).squeeze(1)
     ref = torchrl_reference_loss(head)(b)
     torch.testing.assert_close(F.huber_loss(q, y), ref)
@@ -244,7 +270,7 @@ def test_contextual_bandit_learns_optimal_masked_policy() -> None:
     )
     best = rewards.masked_fill(~masks, -1e9).argmax(1)  # [0, 1, 3, 2]
     cfg = DQNConfig(
-        hidden=(32,), lr=5e-3, batch_size=64, buffer_size=2048, warmup=128, utd=1.0,
+        hidden=(32,), lr=5e-3, batch_size=64, buffer_size=2048, warmup=128, replay_ratio=4.0,
         eps_decay_steps=300,
     )  # fmt: skip
     head = DQNHead(4, 4, cfg, seed=7)
@@ -282,8 +308,9 @@ def test_warmup_returns_none(backend: dict) -> None:
     assert all(math.isfinite(v) for v in out.values())
 
 
-def test_fractional_utd_schedule() -> None:
-    head = DQNHead(3, 2, DQNConfig(**{**SMALL, "warmup": 10, "utd": 0.3}))
+def test_fractional_replay_ratio_schedule() -> None:
+    # 0.96 samples per transition, batches of 32, 10 rows per store: 0.3 steps per store
+    head = DQNHead(3, 2, DQNConfig(**{**SMALL, "warmup": 10, "replay_ratio": 0.96}))
     g = torch.Generator().manual_seed(0)
     steps = 0
     for _ in range(20):
@@ -367,7 +394,7 @@ def test_global_rng_untouched_and_seed_determinism(backend: dict, device: str) -
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_checkpoint_round_trip(backend: dict, device: str) -> None:
-    cfg = DQNConfig(**{**SMALL, "utd": 0.5, **backend})
+    cfg = DQNConfig(**{**SMALL, "replay_ratio": 1.6, **backend})
     head = DQNHead(5, 4, cfg, device=device, seed=1)
     _fill(head, 10, 16)
     for _ in range(10):

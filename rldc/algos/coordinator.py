@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc import rewards as R
+from rldc.algos.plan import leader_next_cell, with_plan
 from rldc.algos.rules import RULES
 from rldc.envs.simulator import Simulator
 from rldc.learners.encoders import printed_states
@@ -52,7 +53,12 @@ def decisions_of(sim: Simulator) -> dict[str, Decision]:
 
 
 class Learner(Protocol):
-    """How a learned decision is represented (tabular Q tables, DQN heads, ...)."""
+    """How a learned decision is represented (tabular Q tables, DQN heads, ...).
+
+    ``update`` gets only executed decisions as active rows; ``steps`` (B, n_agents), when given,
+    is how many slots each transition spans (the bootstrap is discounted by sigma**steps).
+    ``done`` is a true terminal; the episode end is a time limit and is bootstrapped through.
+    """
 
     def act(self, state: NDArray, mask: NDArray[np.bool_], epsilon: float) -> NDArray[np.int64]: ...
 
@@ -65,6 +71,7 @@ class Learner(Protocol):
         next_mask: NDArray[np.bool_],
         active: NDArray[np.bool_],
         done: bool,
+        steps: NDArray[np.int64] | None = None,
     ) -> dict[str, float]: ...
 
     def size(self) -> int: ...
@@ -75,10 +82,21 @@ class Learner(Protocol):
 
 
 LearnerFactory = Callable[[Decision, Simulator], Learner]
+StateFn = Callable[..., dict[str, NDArray]]
+
+
+def _role_states(fn: StateFn, obs: dict[str, np.ndarray], sim: Simulator, role: str) -> dict:
+    """A state function's states of one role's decisions (``fn(obs, sim, role)``)."""
+    return fn(obs, sim, role)
 
 
 class Coordinator:
-    """Runs one slot of Algorithm 1 for B environments: act, then update every learner."""
+    """Runs one slot of Algorithm 1 for B environments: act (leaders, then followers who know
+    their leaders' moves), then update every learner on the decisions that took effect.
+
+    Follower transitions are completed one slot late: their next state holds the next slot's
+    leader moves, known only when the leaders act again (at the episode's end: "no move").
+    """
 
     def __init__(
         self,
@@ -87,9 +105,8 @@ class Coordinator:
         learner_factory: LearnerFactory | None,
         *,
         rng: np.random.Generator,
-        ap_reward: str = "cumulative",
-        td_reward: str = "swarm",
-        state_fn: Callable[[dict[str, np.ndarray], Simulator], dict[str, NDArray]] = printed_states,
+        rewards: Mapping[str, str] | str = "paper",
+        state_fn: StateFn = printed_states,
     ) -> None:
         unknown = sorted(set(sources) - set(DECISIONS))
         if unknown:
@@ -113,13 +130,18 @@ class Coordinator:
             for d, s in self.sources.items()
             if s == "learn"
         }
-        if td_reward not in R.TD_MODES:
-            raise ValueError(f"rewards.td={td_reward!r}: must be one of {R.TD_MODES}")
-        self.td_reward = td_reward
-        self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, ap_reward)
+        if isinstance(rewards, str):
+            if rewards not in R.GROUPS:
+                raise ValueError(f"rewards={rewards!r}: must be one of {sorted(R.GROUPS)}")
+            rewards = R.GROUPS[rewards]
+        self.reward_modes = {d: str(rewards[d]) for d in DECISIONS}
+        R.check_modes(self.reward_modes)
+        self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, self.reward_modes["ap"])
         self.state_fn = state_fn
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
+        self._pending_f: dict[str, tuple] = {}  # follower transitions awaiting their next state
         self._cache: tuple[dict, dict] | None = None
+        self._t = 0  # slot of the episode
 
     def on(self, sim: Simulator) -> Coordinator:
         """The same policy (shared learners and rules RNG) acting on another simulator of the
@@ -128,6 +150,7 @@ class Coordinator:
         other.sim = sim
         other.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, self.ap.mode)
         other._pending = None
+        other._pending_f = {}
         other._cache = None
         return other
 
@@ -136,35 +159,55 @@ class Coordinator:
         """Start of an episode: clear per-episode reward bookkeeping."""
         self.ap.reset()
         self._pending = None
+        self._pending_f = {}
         self._cache = None
+        self._t = 0
 
     # -------------------------------------------------------------------- act
-    def _states(self, obs: dict[str, np.ndarray]) -> dict[str, NDArray]:
-        """Per-decision states of an observation, computed once (update's next states are the
-        next slot's states)."""
-        if not self.learners:
+    def _leader_states(self, obs: dict[str, np.ndarray]) -> dict[str, NDArray]:
+        """Leader decisions' states of an observation, computed once (update's next states are
+        the next slot's states)."""
+        if not any(d in self.learners for d in LEADER_DECISIONS):
             return {}
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
-        states = self.state_fn(obs, self.sim)
+        states = _role_states(self.state_fn, obs, self.sim, "leader")
         for arr in states.values():
             arr.setflags(write=False)  # handed to several learners and slots: immutable
         self._cache = (obs, states)
         return states
 
+    def _follower_states(self, pobs: dict[str, np.ndarray]) -> dict[str, NDArray]:
+        if not any(d in self.learners for d in FOLLOWER_DECISIONS):
+            return {}
+        states = _role_states(self.state_fn, pobs, self.sim, "follower")
+        for arr in states.values():
+            arr.setflags(write=False)
+        return states
+
     def act(
         self, obs: dict[str, np.ndarray], epsilon: float
     ) -> tuple[dict[str, NDArray[np.int64]], dict[str, NDArray]]:
-        """Choose every decision for this slot. Returns (simulator actions, per-decision states)."""
-        states = self._states(obs)
+        """Choose every decision for this slot. Returns (simulator actions, per-decision states).
+
+        Leaders decide first; followers see ``leader_next_cell`` (:func:`with_plan`).
+        """
         actions: dict[str, NDArray[np.int64]] = {}
-        for d in DECISIONS:
-            src = self.sources[d]
-            if src == "learn":
-                actions[d] = self.learners[d].act(states[d], obs[f"mask_{d}"], epsilon)
-            else:
-                actions[d] = RULES[d][src](self.sim, obs, self.rng)
+        states = dict(self._leader_states(obs))
+        for d in LEADER_DECISIONS:
+            actions[d] = self._choose(d, states, obs, epsilon)
+        pobs = with_plan(obs, leader_next_cell(obs, actions["er"], actions["lt"]))
+        fstates = self._follower_states(pobs)
+        self._flush_followers(fstates, obs)
+        states.update(fstates)
+        for d in FOLLOWER_DECISIONS:
+            actions[d] = self._choose(d, states, pobs, epsilon)
         return actions, states
+
+    def _choose(self, d: str, states: dict, obs: dict, epsilon: float) -> NDArray[np.int64]:
+        if self.sources[d] == "learn":
+            return self.learners[d].act(states[d], obs[f"mask_{d}"], epsilon)
+        return RULES[d][self.sources[d]](self.sim, obs, self.rng)
 
     # ----------------------------------------------------------------- update
     def update(
@@ -178,32 +221,31 @@ class Coordinator:
     ) -> dict[str, float]:
         """Compute the six rewards from the slot record and update the learned decisions.
 
-        Returns the mean reward of each decision over its active agents (for logging).
+        ``done`` marks the episode's last slot: a time limit, bootstrapped through (pending
+        transitions are completed with the final observation). Only decisions that took effect
+        (the record's ``executed_<d>``; ER always, with the executed choice) are learned; an
+        unexecuted decision stores nothing. Returns the mean reward of each decision over its
+        active agents and the share of agents whose decision took effect (for logging).
         """
-        sim = self.sim
         eps = record["eps"]
-        rew = {
-            "er": R.reward_er(record),
-            "ap": self.ap.observe(record),
-            "lt": R.reward_lt(record),
-            "dc": R.reward_dc(record, sim.N),
-            "ft": R.reward_ft(record, sim.sc),
-            "td": R.reward_td(record, sim.sc, self.td_reward),
-        }
-        ones_M = np.ones_like(eps)
-        ones_N = np.ones(record["task_F"].shape, dtype=bool)
-        active = {"er": ones_M, "ap": eps, "lt": ~eps, "dc": ones_N, "ft": ones_N, "td": ones_N}
-        # ER learns from the executed choice: a forced return counts as "return".
+        rew = R.decision_rewards(record, self.sim.sc, self.reward_modes, self.ap)
+        active = {d: record[f"executed_{d}"] for d in DECISIONS}
+        active["er"] = np.ones_like(eps)  # ER is learned every slot, with the executed choice
         executed = dict(actions)
-        executed["er"] = eps.astype(np.int64)
+        executed["er"] = eps.astype(np.int64)  # a forced return counts as "return"
         metrics = {}
         for d in DECISIONS:
             if active[d].any():
                 metrics[f"rewards/{d}"] = float(rew[d][active[d]].mean())
+            metrics[f"executed/{d}"] = float(record[f"executed_{d}"].mean())
+        self._t += 1
         if not self.learners:
             return metrics
-        next_states = self._states(next_obs)
-        for d, learner in self.learners.items():
+        next_states = self._leader_states(next_obs)
+        for d in LEADER_DECISIONS:
+            learner = self.learners.get(d)
+            if learner is None:
+                continue
             if d == "ap" and self.ap.mode == "since_placement":
                 metrics.update(
                     self._update_ap_deferred(
@@ -211,61 +253,73 @@ class Coordinator:
                     )
                 )
                 continue
-            if not active[d].any():
-                continue
-            metrics.update(
-                learner.update(
-                    states[d],
-                    executed[d],
-                    rew[d],
-                    next_states[d],
-                    next_obs[f"mask_{d}"],
-                    active[d],
-                    done,
-                )
-                or {}
+            if active[d].any():
+                metrics.update(
+                    learner.update(
+                        states[d], executed[d], rew[d], next_states[d], next_obs[f"mask_{d}"],
+                        active[d], False,
+                    ) or {}
+                )  # fmt: skip
+        for d in FOLLOWER_DECISIONS:
+            if d in self.learners and active[d].any():
+                self._pending_f[d] = (states[d], executed[d], rew[d], active[d])
+        if done and self._pending_f:
+            # The episode ends: the next state is the final observation with no leader move.
+            final = with_plan(next_obs, next_obs["leader_cell"])
+            metrics.update(self._flush_followers(self._follower_states(final), next_obs))
+        return metrics
+
+    def _flush_followers(
+        self, next_states: dict[str, NDArray], next_obs: dict[str, np.ndarray]
+    ) -> dict[str, float]:
+        """Complete last slot's follower transitions with their next states."""
+        metrics: dict[str, float] = {}
+        for d, (s, a, r, act) in self._pending_f.items():
+            out = self.learners[d].update(
+                s, a, r, next_states[d], next_obs[f"mask_{d}"], act, False
             )
+            metrics.update(out or {})
+        self._pending_f = {}
         return metrics
 
     def _update_ap_deferred(
         self, learner, states, obs, executed, reward, next_states, next_obs, done
     ) -> dict[str, float]:
         """since_placement: a placement is rewarded, with the tasks computed under it, at the
-        leader's next return (the next AP decision) or at the end of the episode."""
+        leader's next return (the next AP decision, k slots later: the bootstrap is discounted
+        by sigma**k) or at the end of the episode (bootstrapped through the time limit)."""
         metrics: dict[str, float] = {}
         eps = executed["er"].astype(bool)
+        t = self._t - 1  # this slot
         if self._pending is None:
             self._pending = {
                 "state": np.zeros_like(states["ap"]),
                 "action": np.zeros(eps.shape, dtype=np.int64),
                 "valid": np.zeros(eps.shape, dtype=bool),
+                "t": np.zeros(eps.shape, dtype=np.int64),
             }
         pend = self._pending
         due = pend["valid"] & eps
         if due.any():
             metrics.update(
                 learner.update(
-                    pend["state"], pend["action"], reward, states["ap"], obs["mask_ap"], due, False
-                )
-                or {}
-            )
+                    pend["state"], pend["action"], reward, states["ap"], obs["mask_ap"], due,
+                    False, np.maximum(t - pend["t"], 1),
+                ) or {}
+            )  # fmt: skip
         pend["state"][eps] = states["ap"][eps]
         pend["action"][eps] = executed["ap"][eps]
+        pend["t"][eps] = t
         pend["valid"] |= eps
         if done and pend["valid"].any():
             final = np.where(eps, 0.0, reward)  # a placement made in the last slot earned nothing
             metrics.update(
                 learner.update(
-                    pend["state"],
-                    pend["action"],
-                    final,
-                    next_states["ap"],
-                    next_obs["mask_ap"],
-                    pend["valid"],
-                    False,
-                )
-                or {}
-            )
+                    pend["state"], pend["action"], final, next_states["ap"], next_obs["mask_ap"],
+                    pend["valid"], False, np.maximum(t + 1 - pend["t"], 1),
+                ) or {}
+            )  # fmt: skip
+            pend["valid"][:] = False
         return metrics
 
     # ------------------------------------------------------------ persistence

@@ -11,6 +11,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from rldc.algos.plan import planned_cells
 from rldc.envs.simulator import MOVES, Simulator
 
 Obs = dict[str, np.ndarray]
@@ -126,7 +127,17 @@ def ft_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.
 
 
 def ft_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
-    """Move toward the neighbouring small cell with the most devices (inside the swarm)."""
+    """Move toward the neighbouring small cell with the most devices (inside the swarm),
+    anticipating the leader's move: the cells scored are those around where the follower lands
+    in the swarm's next large grid (``leader_next_cell``, set by the coordinator)."""
+    _, cell = planned_cells(obs, sim.L, sim.sc.no_swarm)
+    score = _neighbour_demand(sim, cell, sim.Gc, 1, obs["cell_devices"])
+    return _masked_argmax(score.astype(float), obs["mask_ft"], rng)
+
+
+def ft_myopic(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
+    """The first-round greedy FT: scores the cells around the follower's current cell, blind
+    to its leader's move (kept for comparison)."""
     score = _neighbour_demand(sim, obs["follower_cell"], sim.Gc, 1, obs["cell_devices"])
     return _masked_argmax(score.astype(float), obs["mask_ft"], rng)
 
@@ -156,6 +167,6 @@ RULES: dict[str, dict[str, Rule]] = {
     "ap": {"random": ap_random, "keep": ap_keep, "popularity": ap_popularity},
     "lt": {"random": lt_random, "greedy": lt_greedy},
     "dc": {"stay": dc_stay, "random": dc_random},
-    "ft": {"random": ft_random, "greedy": ft_greedy},
+    "ft": {"random": ft_random, "greedy": ft_greedy, "myopic": ft_myopic},
     "td": {"always": td_always, "never": td_never, "random": td_random, "greedy": td_greedy},
 }

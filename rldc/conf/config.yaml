@@ -4,6 +4,7 @@ defaults:
   - env: paper
   - algo: rldc
   - learner: tabular
+  - rewards: paper
   - _self_
   - optional experiment: null  # after _self_: a preset's budget and name win over these
 
@@ -29,10 +30,6 @@ train:
 eval:
   episodes: 5
   every: 50
-
-rewards:
-  ap: cumulative
-  td: swarm
 
 hydra:
   job:

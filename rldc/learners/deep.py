@@ -8,8 +8,8 @@ hands it to the Coordinator in place of the paper's integer states).
 
 A :class:`DQNLearner` owns one :class:`rldc.learners.dqn.DQNHead` shared by all agents of its
 decision: ``act`` flattens the ``(B, n_agents)`` rows into one batch (masks respected), ``update``
-stores the active rows and runs the head's scheduled gradient steps (``utd`` per store call, i.e.
-per slot, after ``warmup`` stored transitions).
+stores the active rows and runs the head's scheduled gradient steps (``replay_ratio`` gradient
+samples per stored transition, after ``warmup`` stored transitions).
 
 Reward normalisation (docs/deep.md): the replay holds raw rewards; the TD target uses
 ``reward * reward_scale / rms`` where ``rms`` is the running root mean square of every active
@@ -61,7 +61,7 @@ def dqn_config(cfg: dict[str, Any]) -> DQNConfig:
         batch_size=int(c["batch_size"]),
         buffer_size=int(c["buffer_size"]),
         warmup=int(c["warmup"]),
-        utd=float(c["utd"]),
+        replay_ratio=float(c["replay_ratio"]),
         target_tau=float(c["target_tau"]),
         target_update_every=int(c["target_update_every"]),
         grad_clip=float(c["grad_clip"]),
@@ -171,8 +171,10 @@ class DQNLearner:
         next_mask: NDArray[np.bool_],
         active: NDArray[np.bool_],
         done: bool,
+        steps: NDArray[np.int64] | None = None,
     ) -> dict[str, float]:
         """Store the active (env, agent) transitions, run the scheduled gradient steps.
+        ``steps`` (B, n_agents): slots each transition spans (bootstrap gamma ** steps).
 
         Returns ``replay/<d>`` always and ``losses/<d>``, ``q/<d>`` (mean Q(s,a) of the sampled
         batches, normalised units), ``grad_norm/<d>`` (pre-clipping) when a step ran.
@@ -201,10 +203,14 @@ class DQNLearner:
                 torch.from_numpy(np.ascontiguousarray(nxt[idx], dtype=np.float32)),
                 torch.from_numpy(np.ascontiguousarray(nmask[idx])),
                 torch.full((idx.size,), bool(done), dtype=torch.bool),
+                None
+                if steps is None
+                else torch.from_numpy(np.asarray(steps, dtype=np.int64).reshape(-1)[idx]),
             )
         out = self.head.update()
         metrics = {f"replay/{d}": float(self.head.replay_size())}
         if out is not None:
+            metrics[f"charts/grad_steps_{d}"] = out["steps"]
             metrics[f"losses/{d}"] = out["loss"]
             metrics[f"q/{d}"] = out["q_mean"]
             metrics[f"grad_norm/{d}"] = out["grad_norm"]
@@ -271,9 +277,11 @@ class DQNFactory:
             hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim, self.view))
         return hit[1]
 
-    def state_fn(self, obs: dict[str, np.ndarray], sim: Simulator) -> dict[str, np.ndarray]:
-        """Per-decision features (B, n_agents, F) of an observation."""
-        return self.encoder(sim)(obs)
+    def state_fn(
+        self, obs: dict[str, np.ndarray], sim: Simulator, role: str | None = None
+    ) -> dict[str, np.ndarray]:
+        """Per-decision features (B, n_agents, F) of an observation (one role's, or all)."""
+        return self.encoder(sim)(obs, role)
 
     def __call__(self, decision: Any, sim: Simulator) -> DQNLearner:
         enc = self.encoder(sim)

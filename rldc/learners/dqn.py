@@ -35,9 +35,15 @@ torchrl through ``TensorDictReplayBuffer(generator=...)`` (torchrl 0.14 samplers
 indices are ``torch.randint(0, len, (batch,), generator=g)``), and drawn the same way by the ring
 buffer. Both generators and the replay contents are part of :meth:`DQNHead.state_dict`.
 
-Update schedule: after ``warmup`` transitions are stored, every :meth:`DQNHead.store` call earns
-``utd`` gradient steps (fractions accumulate exactly: after ``k`` such calls
-``floor(k * utd)`` steps are due in total); :meth:`DQNHead.update` runs the steps due.
+Update schedule (``replay_ratio``): once ``warmup`` transitions are stored, every stored
+transition earns ``replay_ratio / batch_size`` gradient steps, i.e. each transition is sampled
+``replay_ratio`` times on average (fractions accumulate exactly: after ``n`` transitions stored
+since warm-up, ``floor(n * replay_ratio / batch_size)`` steps are due in total);
+:meth:`DQNHead.update` runs the steps due.
+
+Discount: each stored transition carries its own bootstrap factor ``gamma ** steps`` (a decision
+whose next decision comes ``steps`` slots later, e.g. AP between two returns); 0 at a true
+terminal. The episode's time limit is not a terminal (the features hold t/T).
 """
 
 from __future__ import annotations
@@ -57,8 +63,8 @@ __all__ = ["DQNConfig", "DQNHead", "torchrl_reference_loss"]
 
 _REPLAYS = ("ring", "torchrl")
 _STORAGES = ("memory", "memmap")
-_KEYS = ("obs", "action", "reward", "next_obs", "next_mask", "done")
-_FORMAT = 1
+_KEYS = ("obs", "action", "reward", "next_obs", "next_mask", "discount")
+_FORMAT = 2  # 2: replay rows hold a per-row discount instead of done
 
 
 @dataclass
@@ -77,8 +83,8 @@ class DQNConfig:
     """Replay capacity in transitions (per learner type); the oldest are overwritten."""
     warmup: int = 1_000
     """Transitions stored before the first gradient step."""
-    utd: float = 0.25
-    """Gradient steps earned per :meth:`DQNHead.store` call once warm (fractions accumulate)."""
+    replay_ratio: float = 4.0
+    """Gradient samples per stored transition (steps = stored * replay_ratio / batch_size)."""
     target_tau: float = 0.01
     """Polyak factor: target <- (1 - tau) target + tau online; 1.0 gives hard copies."""
     target_update_every: int = 1
@@ -124,7 +130,7 @@ class DQNConfig:
         _check_int("warmup", self.warmup, 0)
         if self.warmup > self.buffer_size:
             _bad("warmup", self.warmup, f"[0, buffer_size ({self.buffer_size})]")
-        _check_real("utd", self.utd, ">= 0", lambda v: v >= 0)
+        _check_real("replay_ratio", self.replay_ratio, ">= 0", lambda v: v >= 0)
         _check_real("target_tau", self.target_tau, "(0, 1]", lambda v: 0 < v <= 1)
         _check_int("target_update_every", self.target_update_every, 1)
         _check_real("grad_clip", self.grad_clip, "> 0 (inf disables)", lambda v: v > 0, True)
@@ -395,7 +401,7 @@ class DQNHead:
             )
         self.n_stored = 0  # transitions ever stored
         self.n_updates = 0  # gradient steps ever taken
-        self._warm_calls = 0  # store calls made once replay_size >= warmup
+        self._warm_rows = 0  # transitions stored once replay_size >= warmup
         self._scheduled_done = 0  # scheduled gradient steps already run
 
     # ----------------------------------------------------------------------------- acting
@@ -441,7 +447,10 @@ class DQNHead:
             raise ValueError("every row of mask needs at least one valid action")
         n = obs.shape[0]
         g = self._act_gen
-        # Always draw both random tensors so the generator stream does not depend on epsilon.
+        if epsilon == 0.0:  # greedy (evaluation): no draw, so the stream is left untouched
+            q = self.net(obs.to(self.device, torch.float32)).masked_fill(~m, float("-inf"))
+            return q.argmax(1).to(obs.device)
+        # Draw both random tensors so the stream does not depend on epsilon's value.
         explore = torch.rand(n, generator=g, device=self.device) < epsilon
         noise = torch.rand(n, self.n_actions, generator=g, device=self.device)
         random_a = noise.masked_fill(~m, -1.0).argmax(1)
@@ -466,9 +475,12 @@ class DQNHead:
         next_obs: torch.Tensor,
         next_mask: torch.Tensor,
         done: torch.Tensor,
+        steps: torch.Tensor | None = None,
     ) -> None:
         """Add ``n`` transitions: obs/next_obs (n, obs_dim), action (n,) int, reward (n,),
-        next_mask (n, A) bool (valid actions in the next state), done (n,) bool (terminal)."""
+        next_mask (n, A) bool (valid actions in the next state), done (n,) bool (terminal),
+        steps (n,) int >= 1 (slots to the next decision; 1 if None): the bootstrap factor stored
+        is ``gamma ** steps``, 0 where done."""
         n = obs.shape[0]
         if n == 0:
             return
@@ -478,6 +490,14 @@ class DQNHead:
         for name, t in (("action", action), ("reward", reward), ("done", done)):
             if t.shape != (n,):
                 raise ValueError(f"{name} must have shape ({n},), got {tuple(t.shape)}")
+        if steps is None:
+            discount = torch.full((n,), self.cfg.gamma, dtype=torch.float32)
+        else:
+            if steps.shape != (n,) or steps.dtype.is_floating_point or bool((steps < 1).any()):
+                raise ValueError(f"steps must be an integer tensor of shape ({n},), >= 1")
+            discount = torch.pow(torch.tensor(self.cfg.gamma, dtype=torch.float64), steps)
+            discount = discount.float()
+        discount = torch.where(done.cpu().bool(), torch.zeros_like(discount), discount.cpu())
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise ValueError(f"action must be an integer tensor, got {action.dtype}")
         lo, hi = torch.stack([action.min(), action.max()]).tolist()  # one device sync
@@ -490,18 +510,19 @@ class DQNHead:
             "reward": reward.to(dev, torch.float32),
             "next_obs": next_obs.to(dev, torch.float32),
             "next_mask": next_mask.to(dev),
-            "done": done.to(dev, torch.bool),
+            "discount": discount.to(dev, torch.float32),
         }
         if n > self.cfg.buffer_size:  # only the newest buffer_size rows would survive anyway
             batch = {k: v[n - self.cfg.buffer_size :] for k, v in batch.items()}
         self._replay.add(batch)
         self.n_stored += n
         if len(self._replay) >= self.cfg.warmup:
-            self._warm_calls += 1
+            self._warm_rows += n
 
     def steps_due(self) -> int:
-        """Scheduled gradient steps not yet run (``floor(utd * warm store calls) - done``)."""
-        total = math.floor(self.cfg.utd * self._warm_calls + 1e-9)
+        """Scheduled gradient steps not yet run
+        (``floor(warm rows * replay_ratio / batch_size) - done``)."""
+        total = math.floor(self.cfg.replay_ratio * self._warm_rows / self.cfg.batch_size + 1e-9)
         return max(total - self._scheduled_done, 0)
 
     # ----------------------------------------------------------------------------- learning
@@ -512,23 +533,23 @@ class DQNHead:
         reward: torch.Tensor,
         next_obs: torch.Tensor,
         next_mask: torch.Tensor,
-        done: torch.Tensor,
+        discount: torch.Tensor,
     ) -> torch.Tensor:
-        """Masked (double-)DQN target ``r * reward_scale + gamma * (1 - done) * Q_t(s', a*)``.
+        """Masked (double-)DQN target ``r * reward_scale + discount * Q_t(s', a*)``.
 
-        ``a*`` is the valid next action of highest online Q (double) or target Q (otherwise); the
-        bootstrap is 0 when ``done`` or when the next state has no valid action.
+        ``discount`` is the stored ``gamma ** steps`` (0 at a terminal); ``a*`` is the valid next
+        action of highest online Q (double) or target Q (otherwise); the bootstrap is 0 when the
+        next state has no valid action.
         """
         q_t = self.target(next_obs)
         sel = self.net(next_obs) if self.cfg.double else q_t
         a_star = sel.masked_fill(~next_mask, float("-inf")).argmax(1, keepdim=True)
         boot = q_t.gather(1, a_star).squeeze(1)
-        live = next_mask.any(1) & ~done
-        boot = torch.where(live, boot, torch.zeros_like(boot))
-        return reward * self.cfg.reward_scale + self.cfg.gamma * boot
+        boot = torch.where(next_mask.any(1), boot, torch.zeros_like(boot))
+        return reward * self.cfg.reward_scale + discount * boot
 
     def _grad_step(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
-        y = self.td_target(b["reward"], b["next_obs"], b["next_mask"], b["done"])
+        y = self.td_target(b["reward"], b["next_obs"], b["next_mask"], b["discount"])
         q = self.net(b["obs"])
         q_sa = q.gather(1, b["action"].unsqueeze(1)).squeeze(1)
         loss = F.huber_loss(q_sa, y, delta=self.cfg.huber_delta)
@@ -590,7 +611,7 @@ class DQNHead:
             "counters": {
                 "n_stored": self.n_stored,
                 "n_updates": self.n_updates,
-                "warm_calls": self._warm_calls,
+                "warm_rows": self._warm_rows,
                 "scheduled_done": self._scheduled_done,
             },
             "act_rng": self._act_gen.get_state().clone(),
@@ -629,7 +650,7 @@ class DQNHead:
         c = d["counters"]
         self.n_stored = int(c["n_stored"])
         self.n_updates = int(c["n_updates"])
-        self._warm_calls = int(c["warm_calls"])
+        self._warm_rows = int(c["warm_rows"])
         self._scheduled_done = int(c["scheduled_done"])
         if _gen_kind(self._act_gen) == d["act_rng_device"]:
             self._act_gen.set_state(d["act_rng"])
@@ -649,7 +670,8 @@ def torchrl_reference_loss(head: DQNHead) -> Any:
     current online and target weights (later changes to the head are not seen). Requires
     ``huber_delta == 1`` (torchrl only offers ``smooth_l1``) and ``double=True``. The mask enters
     through ``QValueActor(action_mask_key=...)``; a next state without any valid action is marked
-    terminated. Used by ``scripts/bench_dqn.py`` and the tests, not by the head.
+    terminated. Only one-slot transitions (discount gamma or 0) are expressible. Used by
+    ``scripts/bench_dqn.py`` and the tests, not by the head.
     """
     from tensordict import TensorDict
     from tensordict.nn import TensorDictModule
@@ -680,7 +702,7 @@ def torchrl_reference_loss(head: DQNHead) -> Any:
 
     def loss_fn(b: dict[str, torch.Tensor]) -> torch.Tensor:
         n = b["obs"].shape[0]
-        term = (b["done"] | ~b["next_mask"].any(1)).unsqueeze(1)
+        term = ((b["discount"] == 0) | ~b["next_mask"].any(1)).unsqueeze(1)
         td = TensorDict(
             {
                 "obs": b["obs"],

@@ -39,6 +39,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from rldc.algos.plan import planned_cells
 from rldc.envs.simulator import Simulator
 
 __all__ = ["FeatureEncoder", "LEADER_DECISIONS", "FOLLOWER_DECISIONS"]
@@ -98,6 +99,7 @@ class FeatureEncoder:
         c = np.arange(-1, 2)
         self.coarse = np.stack(np.meshgrid(c, c, indexing="ij"), axis=-1).reshape(-1, 2)
         self._static: tuple[object, NDArray, NDArray] | None = None  # cell_devices cache
+        self._eye5 = np.eye(5)  # one-hot of the leader's planned move (4 = none)
         lay = self.layout()
         self.dims = {k: sum(n for _, n in v) for k, v in lay.items()}
 
@@ -138,6 +140,7 @@ class FeatureEncoder:
             ("distance to leader / l", 1),
             ("t / T", 1),
             ("index / (N-1)", 1),
+            ("leader's planned move one-hot (+x, -x, +y, -y, none)", 5),
         ]
         dc = follower + [
             ("per leader: is current leader", M),
@@ -251,17 +254,38 @@ class FeatureEncoder:
         return out.reshape(*centre.shape[:2], -1)
 
     # -------------------------------------------------------------------------- encode
-    def __call__(self, obs: dict[str, NDArray]) -> dict[str, NDArray]:
-        lead, foll, dc_extra = self.encode(obs)
-        dc = _pack([foll, dc_extra], foll.shape[:2])
-        return {"er": lead, "ap": lead, "lt": lead, "dc": dc, "ft": foll, "td": foll}
+    def __call__(self, obs: dict[str, NDArray], role: str | None = None) -> dict[str, NDArray]:
+        """Features of one role's decisions ("leader", "follower") or of all six (None).
 
-    def encode(self, obs: dict[str, NDArray]) -> tuple[NDArray, NDArray, NDArray]:
-        """(leader features, follower features, DC's per-leader block), float32."""
+        Followers read ``obs["leader_next_cell"]`` when present (the coordinator sets it:
+        leaders act first) and see the cells their swarm is heading for; without it, where
+        they are, with the planned move "none"."""
+        lead, foll, dc_extra = self.encode(obs, role)
+        out: dict[str, NDArray] = {}
+        if lead is not None:
+            out.update(er=lead, ap=lead, lt=lead)
+        if foll is not None:
+            dc = _pack([foll, dc_extra], foll.shape[:2])
+            out.update(dc=dc, ft=foll, td=foll)
+        return out
+
+    def encode(
+        self, obs: dict[str, NDArray], role: str | None = None
+    ) -> tuple[NDArray | None, NDArray | None, NDArray | None]:
+        """(leader features, follower features, DC's per-leader block), float32; None for the
+        role not asked for."""
+        if role not in (None, "leader", "follower"):
+            raise ValueError(f"role={role!r}: must be 'leader', 'follower' or None")
         sc, M, N, C, Gc = self.sc, self.M, self.N, self.C, self.Gc
-        lc = obs["leader_cell"]
-        fc = obs["follower_cell"]
         lo = obs["leader_of"]
+        if role == "follower":
+            plan, fc = planned_cells(obs, self.Ls, self.no_swarm)
+            lc = obs["leader_cell"]
+            if not self.no_swarm:  # the swarms' next large grids
+                lc = obs.get("leader_next_cell", lc)
+        else:
+            plan, fc = None, obs["follower_cell"]
+            lc = obs["leader_cell"]
         B = lc.shape[0]
         bM = np.arange(B)[:, None]
         omega_L = obs["omega_L"]
@@ -300,37 +324,17 @@ class FeatureEncoder:
             lack_m = np.zeros_like(lack_m)
 
         # --- leaders
-        fine, valid, _ = self._view(dev_l, req_l, occ_l, lc, S, self.per)
-        coarse_l = self._coarse_view(integ, lc, S, self.per)
         l_xy = (lc + 0.5) * self.lead_m
-        d_depot = np.hypot(l_xy[..., 0] - self.depot[0], l_xy[..., 1] - self.depot[1])
-        move = sc.q if self.no_swarm else sc.l
-        need = self.E_slot_max + self.ret_factor * self.P_fly * (d_depot + move) / sc.v
-        energy = obs["energy"]
         forced_l = (~obs["mask_er"][..., 0]).astype(np.float64)
-        held = omega_L.astype(np.float64)
-        others = held.sum(axis=1, keepdims=True) - held
-        only_me = (omega_L & (others == 0)).sum(axis=2) / C
-        lead_parts = [
-            np.concatenate([fine, valid[..., None]], axis=-1).reshape(B, M, -1),
-            coarse_l,
-            l_xy / sc.W,
-            (d_depot / self.far)[..., None],
-            (energy / sc.E_max)[..., None],
-            (obs["energy_level"] / self.n_levels)[..., None],
-            forced_l[..., None],
-            np.clip((energy - need) / sc.E_max, -1.0, 1.0)[..., None],
-            held,
-            others / max(M - 1, 1),
-            only_me[..., None],
-            lack_m,
-            size_n[..., None],
-            np.log1p(swarm_req / (self.e_small * self.p_req * self.cells_swarm))[..., None],
-            deleg_share[..., None],
-            np.full((1, 1, 1), t_frac),
-            (np.arange(M) / max(M - 1, 1))[None, :, None],
-        ]
-        leader = _pack(lead_parts, (B, M))
+        energy = obs["energy"]
+        coarse_l = self._coarse_view(integ, lc, S, self.per)
+        if role == "follower":
+            leader = None
+        else:
+            leader = self._leaders(obs, lc, dev_l, req_l, occ_l, coarse_l, l_xy, forced_l,
+                                   size_n, lack_m, swarm_req, deleg_share, t_frac)  # fmt: skip
+            if role == "leader":
+                return leader, None, None
 
         # --- followers
         fine, valid, xy = self._view(cell_dev, cell_req, occ_s, fc, Gc, 1)
@@ -362,6 +366,7 @@ class FeatureEncoder:
             d_lead[..., None],
             np.full((1, 1, 1), t_frac),
             (np.arange(N) / max(N - 1, 1))[None, :, None],
+            self._eye5[4][None, None] if plan is None else self._eye5[plan],
         ]
         follower = _pack(foll_parts, (B, N))
 
@@ -388,3 +393,39 @@ class FeatureEncoder:
         ]
         dc_extra = _pack(dc_parts, (B, N))
         return leader, follower, dc_extra
+
+    def _leaders(
+        self, obs, lc, dev_l, req_l, occ_l, coarse_l, l_xy, forced_l, size_n, lack_m,
+        swarm_req, deleg_share, t_frac,
+    ) -> NDArray:  # fmt: skip
+        """The leader decisions' feature vector (B, M, F) (layout()["er"])."""
+        sc, M, C, S = self.sc, self.M, self.C, self.lead_side
+        B = lc.shape[0]
+        omega_L, energy = obs["omega_L"], obs["energy"]
+        fine, valid, _ = self._view(dev_l, req_l, occ_l, lc, S, self.per)
+        d_depot = np.hypot(l_xy[..., 0] - self.depot[0], l_xy[..., 1] - self.depot[1])
+        move = sc.q if self.no_swarm else sc.l
+        need = self.E_slot_max + self.ret_factor * self.P_fly * (d_depot + move) / sc.v
+        held = omega_L.astype(np.float64)
+        others = held.sum(axis=1, keepdims=True) - held
+        only_me = (omega_L & (others == 0)).sum(axis=2) / C
+        lead_parts = [
+            np.concatenate([fine, valid[..., None]], axis=-1).reshape(B, M, -1),
+            coarse_l,
+            l_xy / sc.W,
+            (d_depot / self.far)[..., None],
+            (energy / sc.E_max)[..., None],
+            (obs["energy_level"] / self.n_levels)[..., None],
+            forced_l[..., None],
+            np.clip((energy - need) / sc.E_max, -1.0, 1.0)[..., None],
+            held,
+            others / max(M - 1, 1),
+            only_me[..., None],
+            lack_m,
+            size_n[..., None],
+            np.log1p(swarm_req / (self.e_small * self.p_req * self.cells_swarm))[..., None],
+            deleg_share[..., None],
+            np.full((1, 1, 1), t_frac),
+            (np.arange(M) / max(M - 1, 1))[None, :, None],
+        ]
+        return _pack(lead_parts, (B, M))

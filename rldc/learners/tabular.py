@@ -154,8 +154,12 @@ class TabularQ:
         next_mask: np.ndarray,
         active: np.ndarray | None = None,
         done: bool = False,
+        steps: np.ndarray | None = None,
     ) -> np.ndarray:
         """One eq. (25) step for every active agent; returns TD errors (n_agents,), 0 if inactive.
+
+        ``steps`` (n_agents,) int >= 1: slots the transition spans; the bootstrap is discounted by
+        ``sigma ** steps`` (1 slot if None).
 
         ``actions`` are the agents' own actions (in joint mode, together the joint action taken).
         ``done=True`` drops the bootstrap term. Inactive agents are left untouched and their state
@@ -198,7 +202,14 @@ class TabularQ:
             if not next_mask.all():
                 valid = _joint_mask(next_mask) if self._joint else next_mask
                 q_next = np.where(valid, q_next, -np.inf)
-            target = rewards + self.sigma * q_next.max(axis=1)
+            if steps is None:
+                disc = self.sigma
+            else:
+                steps = np.asarray(steps)
+                if steps.shape != (n,) or steps.dtype.kind not in "iu" or (steps < 1).any():
+                    raise ValueError(f"steps must be an integer array of shape ({n},), >= 1")
+                disc = self.sigma ** steps.astype(np.float64)
+            target = rewards + disc * q_next.max(axis=1)
         targets = target.tolist()
         # One finiteness check covers NaN/inf rewards and active agents without a valid next
         # action (their max is -inf); diagnose only on failure.
@@ -330,6 +341,8 @@ class TabularLearner:
     ) -> None:
         self.q = TabularQ(n_agents, n_actions, beta=beta, sigma=sigma, q_over=q_over, rng=rng)
         self._key_cache: list[tuple[np.ndarray, list[list[bytes]]]] = []
+        self._decided = 0  # decisions taken since the last stats() call ...
+        self._unseen = 0  # ... in a state absent from the agent's table (all-zero Q: a tie-break)
 
     @staticmethod
     def keys(state: np.ndarray) -> list[list[bytes]]:
@@ -355,6 +368,9 @@ class TabularLearner:
 
     def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
         keys = self._keys(state)
+        tables = self.q._tables
+        self._decided += len(keys) * len(tables)
+        self._unseen += sum(k not in t for env in keys for t, k in zip(tables, env))
         if len(keys) == 1:
             return self.q.act(keys[0], mask[0], epsilon)[None]
         return np.stack([self.q.act(k, m, epsilon) for k, m in zip(keys, mask)])
@@ -368,15 +384,25 @@ class TabularLearner:
         next_mask: np.ndarray,
         active: np.ndarray,
         done: bool,
+        steps: np.ndarray | None = None,
     ) -> dict[str, float]:
         keys, next_keys = self._keys(state), self._keys(next_state)
-        for k, a, r, nk, nm, act in zip(keys, action, reward, next_keys, next_mask, active):
+        rows = steps if steps is not None else [None] * len(keys)
+        for k, a, r, nk, nm, act, st in zip(
+            keys, action, reward, next_keys, next_mask, active, rows
+        ):
             if act.any():
-                self.q.update(k, a, r, nk, nm, act, done)
+                self.q.update(k, a, r, nk, nm, act, done, st)
         return {}
 
     def size(self) -> int:
         return self.q.table_size()
+
+    def stats(self) -> dict[str, float]:
+        """Share of decisions taken in unseen states since the last call (then reset)."""
+        share = self._unseen / self._decided if self._decided else 0.0
+        self._decided = self._unseen = 0
+        return {"unseen": share}
 
     def state_dict(self) -> dict:
         """The tables packed per agent as (keys (n, key bytes) uint8, Q (n, A) float64) arrays:

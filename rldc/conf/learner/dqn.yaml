@@ -3,4 +3,4 @@ defaults:
   - dqn_schema
 epsilon_start: 1.0
 epsilon: 0.05
-epsilon_decay_episodes: 100
+epsilon_decay: 0.5  # fraction of the training slots
