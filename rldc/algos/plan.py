@@ -13,14 +13,17 @@ from rldc.envs.simulator import MOVES
 
 
 def leader_next_cell(
-    obs: dict[str, np.ndarray], er: NDArray[np.int64], lt: NDArray[np.int64]
+    obs: dict[str, np.ndarray], er: NDArray[np.int64], lt: NDArray[np.int64], side: int
 ) -> NDArray[np.int64]:
     """Where each leader will be after this slot's moves, as its decisions say (B, M, 2): the
-    neighbouring cell of an allowed LT move, else (returning, forced home, masked move) its
-    own cell. A lost conflict is not foreseen (leaders act simultaneously)."""
+    neighbouring cell of an allowed LT move, else (returning, forced home, masked move, the
+    lattice's edge) its own cell. ``side``: cells per side of the leaders' lattice. A lost
+    conflict or a stuck leader (all moves blocked: its mask is all true) is not foreseen."""
     allowed = np.take_along_axis(obs["mask_lt"], lt[..., None], axis=2)[..., 0]
-    moves = allowed & (er == 0) & obs["mask_er"][..., 0]
-    return obs["leader_cell"] + MOVES[lt] * moves[..., None]
+    target = obs["leader_cell"] + MOVES[lt]
+    inside = ((target >= 0) & (target < side)).all(axis=-1)
+    moves = allowed & inside & (er == 0) & obs["mask_er"][..., 0]
+    return np.where(moves[..., None], target, obs["leader_cell"])
 
 
 def with_plan(obs: dict[str, np.ndarray], plan: NDArray[np.int64]) -> dict[str, np.ndarray]:
