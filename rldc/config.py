@@ -47,6 +47,7 @@ class LearnerConfig:
     epsilon: float = 0.1  # final / constant exploration rate
     epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
     epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
+    guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
 
 
 @dataclass
@@ -189,6 +190,8 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
     for key in ("epsilon", "epsilon_start"):
         if not 0.0 <= lr[key] <= 1.0:
             _fail(f"learner.{key}", lr[key], "in [0, 1]")
+    if not 0.0 <= lr["guide"] <= 1.0:
+        _fail("learner.guide", lr["guide"], "a probability in [0, 1]")
     if not 0.0 <= lr["epsilon_decay"] <= 1.0:
         _fail("learner.epsilon_decay", lr["epsilon_decay"], "a fraction of the budget in [0, 1]")
     if kind == "tabular":

@@ -122,6 +122,16 @@ def epsilon_at(lr: dict[str, Any], slot: int, total_slots: int) -> float:
     return float(lr["epsilon_start"] + frac * (lr["epsilon"] - lr["epsilon_start"]))
 
 
+def guide_at(lr: dict[str, Any], slot: int, total_slots: int) -> float:
+    """Heuristic-guided exploration: ``learner.guide`` decaying linearly to 0 over the same
+    first ``epsilon_decay`` fraction of the budget as epsilon (0 when there is no decay)."""
+    g = float(lr.get("guide", 0.0))
+    span = lr["epsilon_decay"] * total_slots
+    if g <= 0.0 or span <= 0:
+        return 0.0
+    return g * max(0.0, 1.0 - slot / span)
+
+
 def run_episode(
     sim: Simulator,
     coord: Coordinator,
@@ -129,10 +139,12 @@ def run_episode(
     seed: int,
     epsilon: float | Callable[[int], float],
     learn: bool,
+    guide: Callable[[int], float] | None = None,
 ) -> dict[str, Any]:
     """Play one episode of T slots in every environment; update the learners when ``learn``.
 
-    ``epsilon``: a rate, or a function of the episode's slot t giving it. Returns the episode's
+    ``epsilon``: a rate, or a function of the episode's slot t giving it; ``guide`` likewise the
+    probability of heuristic-guided exploration (:meth:`Coordinator.act`). Returns the episode's
     E^effi (time average and Algorithm 1's sum), the mean learner metrics and the ``record/...``
     per-slot means (:mod:`rldc.metrics`)."""
     obs = sim.reset(seed=seed)
@@ -144,7 +156,7 @@ def run_episode(
     rec_means = RecordMeans(sim.sc.kappa)
     eps_of = epsilon if callable(epsilon) else (lambda t: epsilon)
     for t in range(T):
-        actions, states = coord.act(obs, eps_of(t))
+        actions, states = coord.act(obs, eps_of(t), guide(t) if guide is not None else 0.0)
         record = sim.step(actions)
         next_obs = sim.observe()
         ee[t] = record["ee"]
@@ -324,6 +336,9 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             def epsilon(t: int, first: int = first, lr: dict = lr) -> float:
                 return epsilon_at(lr, first + t, total_slots)
 
+            def guide(t: int, first: int = first, lr: dict = lr) -> float:
+                return guide_at(lr, first + t, total_slots)
+
             t0 = time.perf_counter()
             res = run_episode(
                 sim,
@@ -331,6 +346,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                 seed=train_seed(c["seed"], episode),
                 epsilon=epsilon,
                 learn=bool(coord.learners),
+                guide=guide,
             )
             dt = time.perf_counter() - t0
             state["episode"] = episode + 1
@@ -341,6 +357,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                     "charts/ee_episode": res["ee_mean"],
                     "charts/ee_sum": res["ee_sum"],
                     "charts/epsilon": epsilon(tr["slots"] - 1),
+                    "charts/guide": guide(tr["slots"] - 1),
                     "charts/sps": slots_per_episode / dt,
                     **res["rewards"],
                     **res["record"],

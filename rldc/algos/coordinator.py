@@ -82,6 +82,9 @@ class Learner(Protocol):
 
 
 LearnerFactory = Callable[[Decision, Simulator], Learner]
+# The greedy heuristic (algo=greedy) as the default guide of heuristic-guided exploration.
+GUIDE_RULES = {"er": "threshold", "ap": "popularity", "lt": "greedy", "dc": "stay",
+               "ft": "greedy", "td": "greedy"}  # fmt: skip
 StateFn = Callable[..., dict[str, NDArray]]
 
 
@@ -107,6 +110,7 @@ class Coordinator:
         rng: np.random.Generator,
         rewards: Mapping[str, str] | str = "paper",
         state_fn: StateFn = printed_states,
+        guide: Mapping[str, str] | None = None,
     ) -> None:
         unknown = sorted(set(sources) - set(DECISIONS))
         if unknown:
@@ -138,10 +142,17 @@ class Coordinator:
         R.check_modes(self.reward_modes)
         self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, self.reward_modes["ap"])
         self.state_fn = state_fn
+        # Heuristic-guided exploration: the fixed rule per learned decision whose action replaces
+        # the learner's with probability ``guide`` (act's argument; 0 in evaluation).
+        self.guide = dict(GUIDE_RULES if guide is None else guide)
+        for d, rule in self.guide.items():
+            if rule not in RULES[d]:
+                raise ValueError(f"guide.{d}={rule!r}: must be one of {sorted(RULES[d])}")
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
         self._pending_f: dict[str, tuple] = {}  # follower transitions awaiting their next state
         self._cache: tuple[dict, dict] | None = None
         self._t = 0  # slot of the episode
+        self._guide_p = 0.0
 
     def on(self, sim: Simulator) -> Coordinator:
         """The same policy (shared learners and rules RNG) acting on another simulator of the
@@ -186,12 +197,15 @@ class Coordinator:
         return states
 
     def act(
-        self, obs: dict[str, np.ndarray], epsilon: float
+        self, obs: dict[str, np.ndarray], epsilon: float, guide: float = 0.0
     ) -> tuple[dict[str, NDArray[np.int64]], dict[str, NDArray]]:
         """Choose every decision for this slot. Returns (simulator actions, per-decision states).
 
-        Leaders decide first; followers see ``leader_next_cell`` (:func:`with_plan`).
+        Leaders decide first; followers see ``leader_next_cell`` (:func:`with_plan`). With
+        ``guide`` > 0 each agent's learned decision is, with that probability, the guide rule's
+        action instead (heuristic-guided exploration; the learner still learns from it).
         """
+        self._guide_p = float(guide)
         actions: dict[str, NDArray[np.int64]] = {}
         states = dict(self._leader_states(obs))
         for d in LEADER_DECISIONS:
@@ -206,9 +220,13 @@ class Coordinator:
         return actions, states
 
     def _choose(self, d: str, states: dict, obs: dict, epsilon: float) -> NDArray[np.int64]:
-        if self.sources[d] == "learn":
-            return self.learners[d].act(states[d], obs[f"mask_{d}"], epsilon)
-        return RULES[d][self.sources[d]](self.sim, obs, self.rng)
+        if self.sources[d] != "learn":
+            return RULES[d][self.sources[d]](self.sim, obs, self.rng)
+        a = self.learners[d].act(states[d], obs[f"mask_{d}"], epsilon)
+        if self._guide_p > 0.0 and d in self.guide:
+            rule = RULES[d][self.guide[d]](self.sim, obs, self.rng)
+            a = np.where(self.rng.random(a.shape) < self._guide_p, rule, a)
+        return a
 
     # ----------------------------------------------------------------- update
     def update(
