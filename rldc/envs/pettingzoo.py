@@ -1,14 +1,26 @@
 """PettingZoo ``ParallelEnv`` face of the simulator: one environment, one agent per UAV.
 
-Agents: ``leader_0..leader_{M-1}`` and ``follower_0..follower_{N-1}``. Actions are the flat
-encodings of ``rldc/envs/spaces.py`` (``Discrete(P + 4)`` for leaders, ``Discrete(8 M)`` for
-followers). Observations are ``Dict`` spaces holding the per-learner states as int64 ``Box`` es and
-the flat 0/1 ``action_mask`` (int8). Every agent is rewarded with the slot's E^effi (bit/J), the
-shared objective; the episode is truncated for all agents after ``T`` slots. Masked actions are
-passed through unchanged: the simulator refuses them (the agent stays) and counts them in the
-record's ``refused``.
+Agents: ``leader_0..leader_{M-1}`` and ``follower_0..follower_{N-1}``. The options ``obs``,
+``reward``, ``actions``, ``invalid`` and ``rewards`` are those of ``rldc.envs.modes`` (meaning and
+units there); the defaults are the face as it always was (``printed``, ``team``, ``flat``,
+``refuse``: PettingZoo's own API tests and most PettingZoo tools sample ``action_space`` without
+the mask, which ``raise`` would turn into errors).
 
-Observation bounds (inclusive), with G large grids per axis, L = l/q, Gc small cells per axis:
+Spaces per agent:
+  actions  ``flat``: ``Discrete(P + 4)`` (leader), ``Discrete(8 M)`` (follower), the encodings of
+           ``rldc/envs/spaces.py``; ``factored``: ``MultiDiscrete([2, P, 4])`` (ER, AP, LT) and
+           ``MultiDiscrete([M, 4, 2])`` (DC, FT, TD).
+  obs      a ``Dict``: ``printed``: the per-learner states as int64 boxes (below); ``features``:
+           ``observation``, an unbounded float32 box (F_L or F_F entries, modes.py). Beside them
+           ``action_mask``: ``flat``: the flat 0/1 mask (int8); ``factored``: a ``Tuple`` of one
+           int8 mask per decision, in action order (what ``MultiDiscrete.sample(mask=)`` takes).
+  reward   the slot's E^effi (bit/J) for every agent (PettingZoo rewards are scalars); with
+           ``reward="decisions"`` ``infos[agent]["rewards"]`` holds the agent's three per-decision
+           rewards (units in modes.py; zeros at reset).
+The episode is truncated for all agents after ``T`` slots.
+
+Observation bounds (``printed``, inclusive), with G large grids per axis, L = l/q, Gc small cells
+per axis:
   leader   ``er``  (M,)       energy levels in [0, ceil(E_max / E_unit)];
            ``ap``  (M,)       placement indices in [0, P - 1];
            ``lt``  (2M + N,)  leader cells in [0, G - 1] ([0, Gc - 1] with ``no_swarm``), then each
@@ -31,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from rldc.envs import spaces
+from rldc.envs import modes, spaces
 from rldc.envs.simulator import Simulator
 from rldc.scenario import Scenario
 
@@ -54,11 +66,17 @@ STATE_KEYS = (
 RENDER_MODES = ("rgb_array",)
 
 
+FACE_OPTIONS = ("obs", "reward", "actions", "invalid", "rewards")
+
+
 def parallel_env(
     render_mode: str | None = None, seed: int | None = None, **params: Any
 ) -> RLDCParallelEnv:
-    """Build the env; every keyword is a ``Scenario`` parameter (unknown ones are refused)."""
-    return RLDCParallelEnv(Scenario.from_dict(params), render_mode=render_mode, seed=seed)
+    """Build the env. ``obs``, ``reward``, ``actions``, ``invalid`` and ``rewards`` are face
+    options (``rldc.envs.modes``); every other keyword is a ``Scenario`` parameter (unknown ones
+    are refused)."""
+    face = {k: params.pop(k) for k in FACE_OPTIONS if k in params}
+    return RLDCParallelEnv(Scenario.from_dict(params), render_mode=render_mode, seed=seed, **face)
 
 
 class RLDCParallelEnv(ParallelEnv):
@@ -71,13 +89,29 @@ class RLDCParallelEnv(ParallelEnv):
         scenario: Scenario | None = None,
         render_mode: str | None = None,
         seed: int | None = None,
+        *,
+        obs: str = "printed",
+        reward: str = "team",
+        actions: str = "flat",
+        invalid: str = "refuse",
+        rewards: str = "paper",
     ):
+        self.obs_mode = modes.check_option("obs", obs, modes.OBS_MODES)
+        self.reward_mode = modes.check_option("reward", reward, modes.REWARD_MODES)
+        self.action_layout = modes.check_option("actions", actions, modes.ACTION_LAYOUTS)
+        self.invalid = modes.check_option("invalid", invalid, modes.INVALID_MODES)
+        modes.reward_group(rewards)
+        self.rewards_group = rewards
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r}: must be None or one of {RENDER_MODES}")
         self.render_mode = render_mode
         self.sim = Simulator(scenario or Scenario(), batch_size=1, seed=seed)
         sc = self.sim.sc
         self.n_placements = len(self.sim.placements)
+        self._features = modes.Features(self.sim) if obs == "features" else None
+        self._decision_rewards = (
+            modes.DecisionRewards(self.sim, rewards) if reward == "decisions" else None
+        )
         self.leaders = [f"leader_{i}" for i in range(sc.M)]
         self.followers = [f"follower_{i}" for i in range(sc.N)]
         self.possible_agents = self.leaders + self.followers
@@ -107,12 +141,23 @@ class RLDCParallelEnv(ParallelEnv):
         self._check_agent(agent)
         return self._obs_spaces[agent]
 
-    def action_space(self, agent: str) -> gymnasium.spaces.Discrete:
-        """``Discrete(P + 4)`` for a leader, ``Discrete(8 M)`` for a follower (spaces.py)."""
+    def action_space(
+        self, agent: str
+    ) -> gymnasium.spaces.Discrete | gymnasium.spaces.MultiDiscrete:
+        """``flat``: ``Discrete(P + 4)`` for a leader, ``Discrete(8 M)`` for a follower
+        (spaces.py); ``factored``: ``MultiDiscrete([2, P, 4])`` / ``MultiDiscrete([M, 4, 2])``."""
         self._check_agent(agent)
         return self._act_spaces[agent]
 
-    def _action_space(self, agent: str) -> gymnasium.spaces.Discrete:
+    def _decision_sizes(self, agent: str) -> dict[str, int]:
+        if agent in self.leaders:
+            return {"er": 2, "ap": self.n_placements, "lt": 4}
+        return {"dc": self.sim.M, "ft": 4, "td": 2}
+
+    def _action_space(self, agent: str) -> gymnasium.spaces.Space:
+        if self.action_layout == "factored":
+            sizes = list(self._decision_sizes(agent).values())
+            return gymnasium.spaces.MultiDiscrete(np.array(sizes, dtype=np.int64))
         if agent in self.leaders:
             return gymnasium.spaces.Discrete(spaces.leader_action_count(self.n_placements))
         return gymnasium.spaces.Discrete(spaces.follower_action_count(self.sim.M))
@@ -122,7 +167,12 @@ class RLDCParallelEnv(ParallelEnv):
         cell_L = (self.sim.Gc if sc.no_swarm else sc.G) - 1
         cell_F = (self.sim.Gc if sc.no_swarm else sc.G * sc.l_over_q) - 1
         pos_L = [(2 * M, cell_L), (N, M - 1)]
-        if agent in self.leaders:
+        if self._features is not None:
+            dim = (
+                self._features.leader_dim if agent in self.leaders else self._features.follower_dim
+            )
+            parts = {}
+        elif agent in self.leaders:
             level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
             parts = {"er": [(M, level)], "ap": [(M, self.n_placements - 1)], "lt": pos_L}
         else:
@@ -135,8 +185,18 @@ class RLDCParallelEnv(ParallelEnv):
             key: _int_box(np.concatenate([np.full(n, hi, dtype=np.int64) for n, hi in segs]))
             for key, segs in parts.items()
         }
-        n_act = self._act_spaces[agent].n
-        out["action_mask"] = gymnasium.spaces.Box(0, 1, (n_act,), dtype=np.int8)
+        if self._features is not None:
+            out["observation"] = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float32)
+        if self.action_layout == "factored":
+            out["action_mask"] = gymnasium.spaces.Tuple(
+                [
+                    gymnasium.spaces.Box(0, 1, (n,), dtype=np.int8)
+                    for n in self._decision_sizes(agent).values()
+                ]
+            )
+        else:
+            n_act = self._act_spaces[agent].n
+            out["action_mask"] = gymnasium.spaces.Box(0, 1, (n_act,), dtype=np.int8)
         return gymnasium.spaces.Dict(out)
 
     def _state_space(self) -> gymnasium.spaces.Box:
@@ -162,18 +222,29 @@ class RLDCParallelEnv(ParallelEnv):
     # ------------------------------------------------------------ observations
     def _observations(self) -> dict[str, dict[str, NDArray]]:
         obs = self._obs
-        lo, fo = spaces.leader_observations(obs), spaces.follower_observations(obs)
-        lm = spaces.leader_mask(obs)[0].astype(np.int8)
-        fm = spaces.follower_mask(obs)[0].astype(np.int8)
+        if self._features is not None:
+            lf, ff = self._features(obs)
+            lo, fo = {"observation": lf}, {"observation": ff}
+            lkeys = fkeys = ("observation",)
+        else:
+            lo, fo = spaces.leader_observations(obs), spaces.follower_observations(obs)
+            lkeys, fkeys = LEADER_KEYS, FOLLOWER_KEYS
+        if self.action_layout == "factored":
+            lm = [obs[f"mask_{d}"][0].astype(np.int8) for d in modes.LEADER_DECISIONS]
+            fm = [obs[f"mask_{d}"][0].astype(np.int8) for d in modes.FOLLOWER_DECISIONS]
+        else:
+            lm = spaces.leader_mask(obs)[0].astype(np.int8)
+            fm = spaces.follower_mask(obs)[0].astype(np.int8)
+
+        def mask_of(m: Any, i: int) -> Any:
+            return tuple(v[i].copy() for v in m) if isinstance(m, list) else m[i].copy()
+
         out: dict[str, dict[str, NDArray]] = {}
-        for i, agent in enumerate(self.leaders):
-            d = {k: np.array(lo[k][0, i], dtype=np.int64) for k in LEADER_KEYS}
-            d["action_mask"] = lm[i].copy()
-            out[agent] = d
-        for i, agent in enumerate(self.followers):
-            d = {k: np.array(fo[k][0, i], dtype=np.int64) for k in FOLLOWER_KEYS}
-            d["action_mask"] = fm[i].copy()
-            out[agent] = d
+        for agents, o, keys, m in ((self.leaders, lo, lkeys, lm), (self.followers, fo, fkeys, fm)):
+            for i, agent in enumerate(agents):
+                d = {k: np.array(o[k][0, i]) for k in keys}
+                d["action_mask"] = mask_of(m, i)
+                out[agent] = d
         return out
 
     def _infos(self, record: dict[str, NDArray] | None) -> dict[str, dict[str, Any]]:
@@ -183,7 +254,17 @@ class RLDCParallelEnv(ParallelEnv):
         """
         ee = 0.0 if record is None else float(record["ee"][0])
         info = {"ee": ee, "t": int(self.sim.t)}
-        return {agent: dict(info) for agent in self.agents}
+        out = {agent: dict(info) for agent in self.agents}
+        if self._decision_rewards is not None:
+            dr = self._decision_rewards(record) if record is not None else None
+            for agents, keys in ((self.leaders, modes.LEADER_DECISIONS),
+                                 (self.followers, modes.FOLLOWER_DECISIONS)):  # fmt: skip
+                for i, agent in enumerate(agents):
+                    if agent in out:
+                        out[agent]["rewards"] = {
+                            k: 0.0 if dr is None else float(dr[k][0, i]) for k in keys
+                        }
+        return out
 
     def state(self) -> NDArray[np.float64]:
         """Flat float64 global state: ``STATE_KEYS`` of the simulator's observation, flattened."""
@@ -201,14 +282,27 @@ class RLDCParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, dict[str, NDArray]], dict[str, dict[str, Any]]]:
         """Start an episode (re-seeded when ``seed`` is given); returns (observations, infos)."""
         self._obs = self.sim.reset(seed=seed)
+        if self._decision_rewards is not None:
+            self._decision_rewards.reset()
         if seed is not None:
             for i, agent in enumerate(self.possible_agents):
                 self.action_space(agent).seed(seed + i)
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos(None)
 
-    def _action(self, agent: str, value: Any) -> int:
+    def _action(self, agent: str, value: Any) -> int | list[int]:
         arr = np.asarray(value)
+        if self.action_layout == "factored":
+            sizes = self._decision_sizes(agent)
+            ok = arr.shape == (3,) and np.issubdtype(arr.dtype, np.integer)
+            if not ok or arr.dtype == np.bool_:
+                raise ValueError(
+                    f"action of {agent!r} must be 3 integers ({', '.join(sizes)}), got {value!r}"
+                )
+            for (d, n), a in zip(sizes.items(), arr.tolist()):
+                if not 0 <= a < n:
+                    raise ValueError(f"action of {agent!r}: {d}={a} is outside [0, {n - 1}]")
+            return arr.tolist()
         if arr.size != 1 or not (np.issubdtype(arr.dtype, np.integer) and arr.dtype != np.bool_):
             raise ValueError(f"action of {agent!r} must be one integer, got {value!r}")
         a = operator.index(arr.reshape(()).item())
@@ -227,12 +321,18 @@ class RLDCParallelEnv(ParallelEnv):
         unknown = sorted(set(actions) - set(self.agents))
         if unknown:
             raise ValueError(f"actions given for unknown agent(s) {unknown}")
-        flat_L = np.array([[self._action(a, actions[a]) for a in self.leaders]], dtype=np.int64)
-        flat_F = np.array([[self._action(a, actions[a]) for a in self.followers]], dtype=np.int64)
-        sim_actions = {
-            **spaces.decode_leader(flat_L, self.n_placements),
-            **spaces.decode_follower(flat_F),
-        }
+        a_L = np.array([[self._action(a, actions[a]) for a in self.leaders]], dtype=np.int64)
+        a_F = np.array([[self._action(a, actions[a]) for a in self.followers]], dtype=np.int64)
+        if self.action_layout == "factored":  # (1, M, 3) and (1, N, 3)
+            sim_actions = {d: a_L[..., j] for j, d in enumerate(modes.LEADER_DECISIONS)}
+            sim_actions.update({d: a_F[..., j] for j, d in enumerate(modes.FOLLOWER_DECISIONS)})
+        else:
+            sim_actions = {
+                **spaces.decode_leader(a_L, self.n_placements),
+                **spaces.decode_follower(a_F),
+            }
+        if self.invalid == "raise":
+            modes.check_valid(self._obs, sim_actions, self.leaders, self.followers)
         record = self.sim.step(sim_actions)
         self._obs = self.sim.observe()
         agents = self.agents
@@ -264,8 +364,10 @@ class RLDCParallelEnv(ParallelEnv):
 
 def random_actions(
     env: RLDCParallelEnv, observations: dict[str, dict[str, NDArray]], rng: np.random.Generator
-) -> dict[str, int]:
+) -> dict[str, Any]:
     """Random valid action per live agent, from each observation's ``action_mask``.
+
+    ``factored``: each decision uniform among its allowed values (an (3,) int64 array).
 
     A leader first picks "return" or "stay" with equal chance (where both are allowed), then a
     uniform placement or move; a follower picks uniformly among its valid flat actions (the
@@ -273,6 +375,16 @@ def random_actions(
     """
     out = {}
     for agent in env.agents:
+        if env.action_layout == "factored":
+            masks = observations[agent]["action_mask"]
+            pick = []
+            for d, m in zip(env._decision_sizes(agent), masks):
+                valid = np.flatnonzero(np.asarray(m))
+                if len(valid) == 0:
+                    raise ValueError(f"agent {agent!r} has no valid {d} action")
+                pick.append(int(rng.choice(valid)))
+            out[agent] = np.array(pick, dtype=np.int64)
+            continue
         mask = np.asarray(observations[agent]["action_mask"]).astype(bool)
         if agent in env.leaders:
             P = env.n_placements

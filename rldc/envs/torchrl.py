@@ -1,30 +1,41 @@
-"""TorchRL face of the simulator: a native batched, multi-agent ``EnvBase``.
+"""TorchRL face of the simulator: a native multi-agent ``EnvBase``, batched or unbatched.
 
-``RLDCTorchEnv`` wraps one ``Simulator`` holding B environments that run in lockstep. Agents come
-in two groups, ``"leader"`` (M agents) and ``"follower"`` (N agents), with flat actions and
-per-learner observations from ``rldc.envs.spaces``. Spec layout (B = env batch size)::
+``RLDCTorchEnv`` wraps one ``Simulator`` holding B environments that run in lockstep
+(``batch_size=B`` gives env batch size ``(B,)``; ``batch_size=None`` gives the unbatched form,
+batch size ``()``, on one environment). Agents come in two groups, ``env.group_map ==
+{"leader": ["leader_0", ...], "follower": ["follower_0", ...]}`` with ``env.n_agents ==
+{"leader": M, "follower": N}``. The options ``obs``, ``reward``, ``actions``, ``invalid`` and
+``rewards`` are those of ``rldc.envs.modes`` (meaning and units there). Spec layout, with
+``*b`` the env batch shape, g a group of n agents and d one of its decisions::
 
-    observation  ("leader", "observation")    float32 (B, M, 4M + N)          er | ap | lt
-                 ("leader", "action_mask")    bool    (B, M, P + 4)
-                 ("follower", "observation")  float32 (B, N, 2M + 5N + 2C)    dc | ft | td
-                 ("follower", "action_mask")  bool    (B, N, 8M)
-                 "ee"                         float32 (B, 1)   last E^effi (bit/J), 0 at reset
-    action       ("leader", "action")         int64   (B, M)   Categorical(P + 4), mask attached
-                 ("follower", "action")       int64   (B, N)   Categorical(8M), mask attached
-    reward       ("leader", "reward")         float32 (B, M, 1)   E^effi (bit/J), shared
-                 ("follower", "reward")       float32 (B, N, 1)   E^effi (bit/J), shared
-    done         "done", "terminated", "truncated"   bool (B, 1)
+    observation  (g, "observation")          float32 (*b, n, F)   printed: the paper's states
+                                                                  (Bounded); features: Unbounded
+                 flat:     (g, "action_mask")      bool (*b, n, P + 4 | 8M)
+                 factored: (g, d, "action_mask")   bool (*b, n, n_d)   d in er|ap|lt, dc|ft|td
+                 "ee"                             float32 (*b, 1)   last E^effi (bit/J), 0 at reset
+    action       flat:     (g, "action")          int64 (*b, n)   Categorical, mask attached
+                 factored: (g, d, "action")       int64 (*b, n)   Categorical(n_d), mask attached
+    reward       team:      (g, "reward")         float32 (*b, n, 1)   E^effi (bit/J), shared
+                 decisions: (g, d, "reward")      float32 (*b, n, 1)   r^d (units in modes.py)
+    done         "done", "terminated", "truncated"             bool (*b, 1)
+                 (g, "done"), (g, "terminated"), (g, "truncated")  bool (*b, n, 1)
 
-P = C(C, S_L) placements. ``env.leader_slices`` / ``env.follower_slices`` give each learner
-state's slice of the observation vector (layout in ``rldc.envs.spaces``); all entries are integers
->= 0 stored as float32, with per-entry upper bounds in the ``Bounded`` observation specs.
+Defaults are what a standard multi-agent algorithm learns with: ``obs="features"``,
+``actions="factored"`` (uniform exploration over a flat leader action returns to the depot
+P / (P + 4) = 98% of the time), ``reward="team"``, ``invalid="raise"`` (every TorchRL sampler
+reads the masks from the specs, so a masked action is a consumer bug). ``obs="printed",
+actions="flat", invalid="refuse"`` is the face as it was before these options.
+
+In ``printed`` mode ``env.leader_slices`` / ``env.follower_slices`` give each learner state's slice
+of the observation vector (layout in ``rldc.envs.spaces``; integers >= 0 stored as float32, with
+per-entry upper bounds in the ``Bounded`` specs); in ``features`` mode they give each feature
+block's slice (``FeatureEncoder.layout``). Per-group done entries repeat the root ones for every
+agent, so TorchRL's multi-agent losses find them at ``(g, "done")`` and ``(g, "terminated")``.
 
 There is no terminal state: an episode is truncated after its T slots (``terminated`` stays
 False). The masks are also written into the action specs (``Categorical.update_mask``) after every
 reset and step, so ``env.rand_step()`` and ``env.rollout()`` without a policy sample valid actions
-only. A ``TransformedEnv`` keeps its own copy of the specs, so add
-``ActionMask(("leader", "action"), ("leader", "action_mask"))`` and the follower twin there.
-Masked actions given by a policy are passed on; the simulator refuses them (record ``refused``).
+only. A ``TransformedEnv`` keeps its own copy of the specs, so add ``ActionMask`` transforms there.
 Random actions sampled from the specs use torch's global RNG; ``set_seed`` seeds the simulator only,
 and ``RLDCTorchEnv(seed=s).reset()`` gives the same episode as ``env.set_seed(s); env.reset()``.
 """
@@ -39,12 +50,14 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from rldc.envs import spaces
+from rldc.envs import modes, spaces
 from rldc.envs.simulator import Simulator
 from rldc.scenario import Scenario
 
 LEADER_PARTS = ("er", "ap", "lt")
 FOLLOWER_PARTS = ("dc", "ft", "td")
+GROUPS = ("leader", "follower")
+DECISIONS = {"leader": modes.LEADER_DECISIONS, "follower": modes.FOLLOWER_DECISIONS}
 
 
 class RLDCTorchEnv(EnvBase):
@@ -52,9 +65,15 @@ class RLDCTorchEnv(EnvBase):
 
     Args:
         scenario: the scenario (default ``Scenario()``).
-        batch_size: number of environments B, stepped together (env ``batch_size`` is ``(B,)``).
+        batch_size: number of environments B, stepped together (env ``batch_size`` is ``(B,)``);
+            ``None`` or ``()``: one environment, unbatched (env ``batch_size`` is ``()``).
         seed: seed of the simulator's generator (``None``: fresh entropy).
         device: torch device of the returned tensors (the simulator itself runs on numpy / CPU).
+        obs: ``"features"`` (default) or ``"printed"``.
+        reward: ``"team"`` (default) or ``"decisions"``.
+        actions: ``"factored"`` (default) or ``"flat"``.
+        invalid: ``"raise"`` (default) or ``"refuse"``.
+        rewards: the per-decision rewards group read in ``decisions`` mode (``"paper"``).
     """
 
     batch_locked = True
@@ -62,71 +81,117 @@ class RLDCTorchEnv(EnvBase):
     def __init__(
         self,
         scenario: Scenario | None = None,
-        batch_size: int = 1,
+        batch_size: int | tuple | None = 1,
         seed: int | None = None,
         device: str | torch.device = "cpu",
+        *,
+        obs: str = "features",
+        reward: str = "team",
+        actions: str = "factored",
+        invalid: str = "raise",
+        rewards: str = "paper",
     ):
-        self.sim = Simulator(scenario, batch_size=batch_size, seed=seed)
+        self.obs_mode = modes.check_option("obs", obs, modes.OBS_MODES)
+        self.reward_mode = modes.check_option("reward", reward, modes.REWARD_MODES)
+        self.action_layout = modes.check_option("actions", actions, modes.ACTION_LAYOUTS)
+        self.invalid = modes.check_option("invalid", invalid, modes.INVALID_MODES)
+        modes.reward_group(rewards)
+        self.rewards_group = rewards
+        self.unbatched = batch_size is None or batch_size == ()
+        self.sim = Simulator(scenario, batch_size=1 if self.unbatched else batch_size, seed=seed)
         if seed is not None:  # the first reset() draws the episode Simulator(seed) starts with
             self.sim.seed(seed)
-        super().__init__(device=device, batch_size=torch.Size([self.sim.B]))
-        sc, B, M, N = self.sim.sc, self.sim.B, self.sim.M, self.sim.N
+        lead = () if self.unbatched else (self.sim.B,)
+        self._lead = lead
+        super().__init__(device=device, batch_size=torch.Size(lead))
+        sc, M, N = self.sim.sc, self.sim.M, self.sim.N
         self.scenario = sc
         self.n_placements = len(self.sim.placements)
         self.n_leader_actions = spaces.leader_action_count(self.n_placements)
         self.n_follower_actions = spaces.follower_action_count(M)
-        lead_hi, fol_hi = self._observation_highs()
-        #: name -> slice of each per-learner state inside the group's observation vector
-        self.leader_slices = _slices(lead_hi)
-        self.follower_slices = _slices(fol_hi)
-        lead_hi = np.concatenate(list(lead_hi.values()))
-        fol_hi = np.concatenate(list(fol_hi.values()))
+        self.group_map = {
+            "leader": [f"leader_{i}" for i in range(M)],
+            "follower": [f"follower_{i}" for i in range(N)],
+        }
+        self.n_agents = {"leader": M, "follower": N}
+        #: decision -> number of choices (factored layout)
+        self.n_choices = {"er": 2, "ap": self.n_placements, "lt": 4, "dc": M, "ft": 4, "td": 2}
+        self._features = modes.Features(self.sim) if obs == "features" else None
+        self._decision_rewards = (
+            modes.DecisionRewards(self.sim, rewards) if reward == "decisions" else None
+        )
+        n_g = self.n_agents
 
-        def bounded(high: np.ndarray, agents: int) -> Bounded:
-            shape = (B, agents, len(high))
-            hi = torch.as_tensor(high, dtype=torch.float32).expand(shape).clone()
-            return Bounded(low=torch.zeros(shape), high=hi, shape=shape, dtype=torch.float32)
+        def gshape(g: str, *tail: int) -> tuple[int, ...]:
+            return (*lead, n_g[g], *tail)
 
-        n_L, n_F = self.n_leader_actions, self.n_follower_actions
+        if self._features is None:
+            lead_hi, fol_hi = self._observation_highs()
+            self.leader_slices = _slices({k: len(v) for k, v in lead_hi.items()})
+            self.follower_slices = _slices({k: len(v) for k, v in fol_hi.items()})
+            highs = {"leader": np.concatenate(list(lead_hi.values())),
+                     "follower": np.concatenate(list(fol_hi.values()))}  # fmt: skip
+
+            def obs_spec(g: str):
+                shape = gshape(g, len(highs[g]))
+                hi = torch.as_tensor(highs[g], dtype=torch.float32).expand(shape).clone()
+                return Bounded(low=torch.zeros(shape), high=hi, shape=shape, dtype=torch.float32)
+        else:
+            enc = self._features.encoder
+            self.leader_slices = enc.slices("er")
+            self.follower_slices = enc.slices("dc")
+            dims = {"leader": self._features.leader_dim, "follower": self._features.follower_dim}
+
+            def obs_spec(g: str):
+                return Unbounded(shape=gshape(g, dims[g]), dtype=torch.float32)
+
+        n_flat = {"leader": self.n_leader_actions, "follower": self.n_follower_actions}
+        obs_groups, act_groups, rew_groups, done_groups = {}, {}, {}, {}
+        for g in GROUPS:
+            o = {"observation": obs_spec(g)}
+            if actions == "flat":
+                n = n_flat[g]
+                o["action_mask"] = Binary(n=n, shape=gshape(g, n), dtype=torch.bool)
+                a = {"action": Categorical(n, shape=gshape(g))}
+            else:
+                a = {}
+                for d in DECISIONS[g]:
+                    n = self.n_choices[d]
+                    o[d] = Composite(
+                        action_mask=Binary(n=n, shape=gshape(g, n), dtype=torch.bool),
+                        shape=gshape(g),
+                    )
+                    a[d] = Composite(action=Categorical(n, shape=gshape(g)), shape=gshape(g))
+            rew = Unbounded(shape=gshape(g, 1), dtype=torch.float32)
+            if reward == "team":
+                r = {"reward": rew}
+            else:
+                r = {d: Composite(reward=rew.clone(), shape=gshape(g)) for d in DECISIONS[g]}
+            obs_groups[g] = Composite(o, shape=gshape(g))
+            act_groups[g] = Composite(a, shape=gshape(g))
+            rew_groups[g] = Composite(r, shape=gshape(g))
+            done_groups[g] = Composite(
+                {k: Categorical(2, shape=gshape(g, 1), dtype=torch.bool) for k in _DONE},
+                shape=gshape(g),
+            )
         self.observation_spec = Composite(
-            leader=Composite(
-                observation=bounded(lead_hi, M),
-                action_mask=Binary(n=n_L, shape=(B, M, n_L), dtype=torch.bool),
-                shape=(B, M),
-            ),
-            follower=Composite(
-                observation=bounded(fol_hi, N),
-                action_mask=Binary(n=n_F, shape=(B, N, n_F), dtype=torch.bool),
-                shape=(B, N),
-            ),
-            ee=Unbounded(shape=(B, 1), dtype=torch.float32),
-            shape=(B,),
+            **obs_groups, ee=Unbounded(shape=(*lead, 1), dtype=torch.float32), shape=lead
         )
-        self.action_spec = Composite(
-            leader=Composite(action=Categorical(n_L, shape=(B, M)), shape=(B, M)),
-            follower=Composite(action=Categorical(n_F, shape=(B, N)), shape=(B, N)),
-            shape=(B,),
-        )
-        self.reward_spec = Composite(
-            leader=Composite(reward=Unbounded(shape=(B, M, 1), dtype=torch.float32), shape=(B, M)),
-            follower=Composite(
-                reward=Unbounded(shape=(B, N, 1), dtype=torch.float32), shape=(B, N)
-            ),
-            shape=(B,),
-        )
+        self.action_spec = Composite(**act_groups, shape=lead)
+        self.reward_spec = Composite(**rew_groups, shape=lead)
         self.done_spec = Composite(
-            done=Categorical(2, shape=(B, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(B, 1), dtype=torch.bool),
-            truncated=Categorical(2, shape=(B, 1), dtype=torch.bool),
-            shape=(B,),
+            **{k: Categorical(2, shape=(*lead, 1), dtype=torch.bool) for k in _DONE},
+            **done_groups,
+            shape=lead,
         )
         self._on_cpu = self.device is None or self.device.type == "cpu"
-        self._last_ee = np.zeros((B, 1), np.float32)  # "ee" of the last transition
-        self._output(self.sim.observe(), ee=None)  # attach the first masks
+        self._last_ee = np.zeros((1, 1), np.float32)  # "ee" of the last transition
+        self._obs = self.sim.observe()
+        self._output(self._obs, record=None)  # attach the first masks
 
     # ------------------------------------------------------------------ helpers
     def _observation_highs(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Upper bounds of every observation entry (all lower bounds are 0), per learner state."""
+        """Upper bounds of every printed observation entry (all lower bounds are 0)."""
         sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
         lead_side = self.sim.Gc if sc.no_swarm else sc.G
         fol_side = self.sim.Gc if sc.no_swarm else sc.G * self.sim.L
@@ -146,91 +211,149 @@ class RLDCTorchEnv(EnvBase):
         return lead, fol
 
     def _to_torch(self, x: np.ndarray) -> torch.Tensor:
-        """Zero-copy view of a numpy array (moved only when the env's device is not the CPU)."""
-        t = torch.from_numpy(x)
+        """A (1-or-B, ...) numpy array as a tensor of the env's batch shape (zero-copy on CPU)."""
+        t = torch.from_numpy(np.ascontiguousarray(x[0] if self.unbatched else x))
         return t if self._on_cpu else t.to(self.device)
 
-    def _output(self, obs: dict[str, np.ndarray], ee: np.ndarray | None) -> TensorDict:
-        """Observations, masks, done flags (and rewards when ``ee`` is given) of one transition.
-
-        Also writes the new masks into the action specs so that ``rand_action`` stays valid.
-        """
-        B, M, N = self.sim.B, self.sim.M, self.sim.N
+    def _observations(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """(B, n, F) float32 observation of each group."""
+        if self._features is not None:
+            lead, fol = self._features(obs)
+            return {"leader": lead, "follower": fol}
         lo = spaces.leader_observations(obs)
         fo = spaces.follower_observations(obs)
         f32 = np.float32
-        leader = {
-            "observation": self._to_torch(
-                np.concatenate([lo[k] for k in LEADER_PARTS], axis=-1, dtype=f32)
-            ),
-            "action_mask": self._to_torch(spaces.leader_mask(obs)),
+        return {
+            "leader": np.concatenate([lo[k] for k in LEADER_PARTS], axis=-1, dtype=f32),
+            "follower": np.concatenate([fo[k] for k in FOLLOWER_PARTS], axis=-1, dtype=f32),
         }
-        follower = {
-            "observation": self._to_torch(
-                np.concatenate([fo[k] for k in FOLLOWER_PARTS], axis=-1, dtype=f32)
-            ),
-            "action_mask": self._to_torch(spaces.follower_mask(obs)),
-        }
+
+    def _output(self, obs: dict[str, np.ndarray], record: dict | None) -> TensorDict:
+        """Observations, masks, done flags (and rewards when ``record`` is given) of one
+        transition. Also writes the new masks into the action specs so that ``rand_action``
+        stays valid."""
+        lead, n_g = self._lead, self.n_agents
+        observations = self._observations(obs)
         aspec = self.input_spec["full_action_spec"]
-        aspec["leader", "action"].update_mask(leader["action_mask"])
-        aspec["follower", "action"].update_mask(follower["action_mask"])
-        ee_np = np.zeros((B, 1), f32) if ee is None else ee.reshape(B, 1).astype(f32)
+        trunc = self._to_torch(np.full((1, 1), self.sim.done))
+        ee_np = np.zeros((1, 1), np.float32) if record is None else self._last_ee
+        if not self.unbatched:
+            ee_np = np.broadcast_to(ee_np, (self.sim.B, 1)) if record is None else ee_np
         ee_t = self._to_torch(ee_np)
-        if ee is not None:
-            leader["reward"] = ee_t[:, None, :].expand(B, M, 1).clone()
-            follower["reward"] = ee_t[:, None, :].expand(B, N, 1).clone()
-        trunc = self._to_torch(np.full((B, 1), self.sim.done))
+        if not self.unbatched:
+            trunc = trunc.expand(*lead, 1).clone()
+        dec_rew = None
+        if record is not None and self._decision_rewards is not None:
+            dec_rew = self._decision_rewards(record)
+        groups = {}
+        for g in GROUPS:
+            gs = (*lead, n_g[g])
+            out: dict[str, torch.Tensor | TensorDict] = {
+                "observation": self._to_torch(observations[g])
+            }
+            if self.action_layout == "flat":
+                fn = spaces.leader_mask if g == "leader" else spaces.follower_mask
+                mask = self._to_torch(fn(obs))
+                out["action_mask"] = mask
+                aspec[g, "action"].update_mask(mask)
+            else:
+                for d in DECISIONS[g]:
+                    mask = self._to_torch(obs[f"mask_{d}"])
+                    out[d] = TensorDict({"action_mask": mask}, batch_size=gs)
+                    aspec[g, d, "action"].update_mask(mask)
+            if record is not None:
+                if dec_rew is None:
+                    out["reward"] = ee_t[..., None, :].expand(*gs, 1).clone()
+                else:
+                    for d in DECISIONS[g]:
+                        r = self._to_torch(dec_rew[d][..., None])
+                        if d in out:
+                            out[d].set("reward", r)
+                        else:
+                            out[d] = TensorDict({"reward": r}, batch_size=gs)
+            g_trunc = trunc[..., None, :].expand(*gs, 1).clone()
+            out["done"] = g_trunc
+            out["terminated"] = torch.zeros_like(g_trunc)
+            out["truncated"] = g_trunc.clone()
+            groups[g] = TensorDict(out, batch_size=gs)
         # No device argument: the tensors are already on self.device, and TensorDict(device=...)
         # would re-dispatch every leaf (a few times the cost of this whole conversion on B = 1).
         return TensorDict(
             {
-                "leader": TensorDict(leader, batch_size=(B, M)),
-                "follower": TensorDict(follower, batch_size=(B, N)),
+                **groups,
                 "ee": ee_t,
                 "done": trunc,
                 "terminated": torch.zeros_like(trunc),
                 "truncated": trunc.clone(),
             },
-            batch_size=(B,),
+            batch_size=lead,
         )
+
+    def _decisions(self, tensordict: TensorDictBase) -> dict[str, np.ndarray]:
+        """The six decisions as (B, M) / (B, N) int64 arrays from the action entries."""
+        B, M, N = self.sim.B, self.sim.M, self.sim.N
+
+        def get(key, n):
+            return tensordict.get(key).reshape(B, n).cpu().numpy().astype(np.int64, copy=False)
+
+        if self.action_layout == "flat":
+            a_L, a_F = get(("leader", "action"), M), get(("follower", "action"), N)
+            for g, a, n in (("leader", a_L, self.n_leader_actions),
+                            ("follower", a_F, self.n_follower_actions)):  # fmt: skip
+                if a.size and (a.min() < 0 or a.max() >= n):
+                    raise ValueError(f"({g!r}, 'action') outside its space [0, {n - 1}]")
+            return {**spaces.decode_leader(a_L, self.n_placements), **spaces.decode_follower(a_F)}
+        out = {}
+        for g in GROUPS:
+            for d in DECISIONS[g]:
+                out[d] = get((g, d, "action"), self.n_agents[g])
+        return out
 
     # -------------------------------------------------------------- EnvBase API
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         """Start a new episode in all B environments.
 
-        The B environments run in lockstep and end together, so a ``"_reset"`` entry is honoured
-        only as a whole: all True (or absent) resets every environment, all False returns the
-        current observation unchanged, and a partial mask raises ``ValueError``.
+        The B environments run in lockstep and end together, so ``"_reset"`` entries (root or
+        per group) are honoured only as a whole: all True (or absent) resets every environment,
+        all False returns the current observation unchanged, and a partial mask raises
+        ``ValueError``.
         """
-        reset = None if tensordict is None else tensordict.get("_reset", None)
-        if reset is not None and not bool(reset.all()):
-            if bool(reset.any()):
-                raise ValueError(
-                    "RLDCTorchEnv runs its B environments in lockstep: '_reset' must be all True "
-                    "or all False"
+        flags = []
+        if tensordict is not None:
+            for key in self.reset_keys:
+                r = tensordict.get(key, None)
+                if r is not None:
+                    flags.append(r.reshape(-1))
+        if flags:
+            reset = torch.cat(flags)
+            if not bool(reset.all()):
+                if bool(reset.any()):
+                    raise ValueError(
+                        "RLDCTorchEnv runs its B environments in lockstep: '_reset' must be all "
+                        "True or all False"
+                    )
+                return self._output(self._obs, record=None).set(
+                    "ee", self._to_torch(self._last_ee.copy())
                 )
-            td = self._output(self.sim.observe(), ee=None)
-            td.set("ee", self._to_torch(self._last_ee.copy()))
-            return td
         self._last_ee = np.zeros((self.sim.B, 1), np.float32)
-        return self._output(self.sim.reset(), ee=None)
+        if self._decision_rewards is not None:
+            self._decision_rewards.reset()
+        self._obs = self.sim.reset()
+        return self._output(self._obs, record=None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Decode the flat actions, play one slot in every environment, return the next obs."""
+        """Read the actions, play one slot in every environment, return the next obs."""
         if self.sim.done:
             raise RuntimeError(
                 f"the episode's T={self.sim.sc.T} slots are played: call reset() before step()"
             )
-        B, M, N = self.sim.B, self.sim.M, self.sim.N
-        a_L = tensordict.get(("leader", "action")).reshape(B, M).cpu().numpy()
-        a_F = tensordict.get(("follower", "action")).reshape(B, N).cpu().numpy()
-        actions = {
-            **spaces.decode_leader(a_L, self.n_placements),
-            **spaces.decode_follower(a_F),
-        }
+        actions = self._decisions(tensordict)
+        if self.invalid == "raise":
+            modes.check_valid(self._obs, actions)
         record = self.sim.step(actions)
-        self._last_ee = record["ee"].reshape(B, 1).astype(np.float32)
-        return self._output(self.sim.observe(), ee=record["ee"])
+        self._last_ee = record["ee"].reshape(self.sim.B, 1).astype(np.float32)
+        self._obs = self.sim.observe()
+        return self._output(self._obs, record=record)
 
     def _set_seed(self, seed: int | None) -> None:
         """Re-seed the simulator; the next reset draws its episode from the new seed."""
@@ -239,13 +362,17 @@ class RLDCTorchEnv(EnvBase):
     # ----------------------------------------------------------------- extras
     @property
     def slot_record(self) -> dict[str, np.ndarray]:
-        """The simulator's record of the last slot (numpy, SI units, leading batch axis B)."""
+        """The simulator's record of the last slot (numpy, SI units, leading batch axis B,
+        B = 1 in the unbatched form)."""
         return self.sim.slot_record
 
 
-def _slices(parts: dict[str, np.ndarray]) -> dict[str, slice]:
+_DONE = ("done", "terminated", "truncated")
+
+
+def _slices(sizes: dict[str, int]) -> dict[str, slice]:
     out, start = {}, 0
-    for name, v in parts.items():
-        out[name] = slice(start, start + len(v))
-        start += len(v)
+    for name, n in sizes.items():
+        out[name] = slice(start, start + n)
+        start += n
     return out

@@ -1,0 +1,176 @@
+"""Face options shared by the PettingZoo and TorchRL faces: observation, reward, action layout,
+invalid-action handling, and the per-decision rewards group.
+
+Options (each checked at construction; a bad value fails with one line naming the allowed ones):
+
+``obs``
+  ``printed``   the paper's per-learner states (section III) as integers, as before: every leader
+                sees the same global state (layout in ``rldc/envs/spaces.py``).
+  ``features``  float32, normalised, egocentric, per agent: the feature vectors rldc's DQN reads
+                (``rldc.learners.features.FeatureEncoder``, listed in docs/deep.md), with the
+                agent's identity (index / (n - 1)), its position, energy, held applications and
+                the device and request maps around it. Leaders get the ER/AP/LT vector, followers
+                the DC vector (the FT/TD vector plus one block of M per-leader features). Entries
+                are mostly in [0, 1]; the energy margin is in [-1, 1] and ``log1p`` counts exceed
+                1 in dense cells, so the spaces are unbounded float32 boxes.
+``reward``
+  ``team``       every agent gets the slot's E^effi (bit/J), the paper's objective P1.
+  ``decisions``  every agent gets its three per-decision rewards of the ``rewards`` group as
+                 separate entries: a leader's r^ER (unitless: eps_m, or -10 on a QoS violation),
+                 r^AP (tasks, bits / kappa, since the start of the episode as printed) and r^LT
+                 (bit/J); a follower's r^DC, r^FT and r^TD (bit/J). A decision that was not
+                 executed this slot earns 0: AP outside a return, LT on a return.
+``actions``
+  ``flat``      one Discrete per agent: ``P + 4`` for a leader (P "return and install placement
+                p" entries, then 4 moves), ``8 M`` for a follower (``dc * 8 + ft * 2 + td``).
+  ``factored``  one Discrete per decision, each with its own mask: a leader's ER (2), AP (P),
+                LT (4); a follower's DC (M), FT (4), TD (2). Uniform exploration then returns to
+                the depot half the time the ER mask allows it, not P / (P + 4) of the time.
+``invalid``
+  ``refuse``    a masked action is passed to the simulator, which refuses it (the agent stays or
+                keeps its leader) and counts it in the slot record's ``refused``.
+  ``raise``     a masked action raises ``InvalidActionError`` naming the agent, the environment
+                and the decision values, before anything is stepped.
+``rewards``
+  the group of per-decision reward functions read in ``decisions`` mode: ``paper`` (eq. 18-22
+  and r^DC as printed: AP cumulative over the episode, TD over the follower's own swarm, the
+  training defaults of ``rldc-train``). :data:`REWARD_GROUPS` is the one place groups are listed.
+
+A decision is *invalid* exactly when the simulator would refuse it: ER = stay while a return is
+forced; LT masked on a stay; DC masked; FT masked while keeping the leader (FT is ignored on a
+switch); TD masked (only in ``no_swarm`` mode). AP is never masked.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rldc import rewards as R
+from rldc.envs.simulator import Simulator
+
+OBS_MODES = ("printed", "features")
+REWARD_MODES = ("team", "decisions")
+ACTION_LAYOUTS = ("flat", "factored")
+INVALID_MODES = ("refuse", "raise")
+LEADER_DECISIONS = ("er", "ap", "lt")
+FOLLOWER_DECISIONS = ("dc", "ft", "td")
+
+#: rewards group -> keyword arguments of the reward functions in ``rldc.rewards``. The lead's
+#: ``aligned`` group (rewards.py) plugs in here.
+REWARD_GROUPS: dict[str, dict[str, str]] = {"paper": {"ap": "cumulative", "td": "swarm"}}
+
+#: Units of each per-decision reward (``decisions`` mode).
+REWARD_UNITS = {
+    "er": "1",
+    "ap": "tasks",
+    "lt": "bit/J",
+    "dc": "bit/J",
+    "ft": "bit/J",
+    "td": "bit/J",
+}
+
+
+class InvalidActionError(ValueError):
+    """A masked action given to a face built with ``invalid="raise"``."""
+
+
+def check_option(name: str, value: Any, allowed: tuple[str, ...]) -> str:
+    """Return ``value`` if it is one of ``allowed``; else raise one clear ``ValueError``."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name}={value!r}: must be one of {list(allowed)}")
+    return value
+
+
+def reward_group(name: str) -> dict[str, str]:
+    """Keyword arguments of the per-decision reward functions of group ``name``."""
+    check_option("rewards", name, tuple(REWARD_GROUPS))
+    return REWARD_GROUPS[name]
+
+
+class DecisionRewards:
+    """Per-decision rewards of one rewards group from slot records (stateful: r^AP sums tasks)."""
+
+    def __init__(self, sim: Simulator, group: str = "paper") -> None:
+        kw = reward_group(group)
+        self.group, self.sim, self.td_mode = group, sim, kw["td"]
+        self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, kw["ap"])
+
+    def reset(self) -> None:
+        """Start of an episode."""
+        self.ap.reset()
+
+    def __call__(self, rec: dict[str, NDArray]) -> dict[str, NDArray[np.float32]]:
+        """{decision: (B, M) or (B, N) float32}; 0 for a decision not executed this slot."""
+        sim, eps = self.sim, rec["eps"]
+        out = {
+            "er": R.reward_er(rec),
+            "ap": np.where(eps, self.ap.observe(rec), 0.0),
+            "lt": np.where(eps, 0.0, R.reward_lt(rec)),
+            "dc": R.reward_dc(rec, sim.N),
+            "ft": R.reward_ft(rec, sim.sc),
+            "td": R.reward_td(rec, sim.sc, self.td_mode),
+        }
+        return {k: np.asarray(v, dtype=np.float32) for k, v in out.items()}
+
+
+class Features:
+    """``features`` observations: (B, M, F_L) leader and (B, N, F_F) follower float32 arrays."""
+
+    def __init__(self, sim: Simulator) -> None:
+        from rldc.learners.features import FeatureEncoder  # lazy: only this mode needs it
+
+        self.encoder = FeatureEncoder(sim)
+        self.leader_dim = int(self.encoder.dims["er"])
+        self.follower_dim = int(self.encoder.dims["dc"])
+
+    def __call__(self, obs: dict[str, NDArray]) -> tuple[NDArray, NDArray]:
+        enc = self.encoder(obs)
+        return enc["er"], enc["dc"]
+
+
+def _pick(mask: NDArray[np.bool_], a: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """mask[..., a] per agent: (B, A, n) and (B, A) -> (B, A)."""
+    return np.take_along_axis(mask, a[..., None], axis=-1)[..., 0]
+
+
+def invalid_leaders(obs: dict[str, NDArray], a: dict[str, NDArray]) -> NDArray[np.bool_]:
+    """(B, M): the simulator would refuse this leader's (ER, AP, LT)."""
+    stay = a["er"] == 0
+    bad = ~_pick(obs["mask_er"], a["er"])
+    bad |= stay & ~_pick(obs["mask_lt"], a["lt"])
+    bad |= ~stay & ~_pick(obs["mask_ap"], a["ap"])
+    return bad
+
+
+def invalid_followers(obs: dict[str, NDArray], a: dict[str, NDArray]) -> NDArray[np.bool_]:
+    """(B, N): the simulator would refuse this follower's (DC, FT, TD)."""
+    keep = a["dc"] == obs["leader_of"]
+    bad = ~_pick(obs["mask_dc"], a["dc"])
+    bad |= keep & ~_pick(obs["mask_ft"], a["ft"])
+    bad |= ~_pick(obs["mask_td"], a["td"])
+    return bad
+
+
+def check_valid(
+    obs: dict[str, NDArray],
+    actions: dict[str, NDArray],
+    leader_names: list[str] | None = None,
+    follower_names: list[str] | None = None,
+) -> None:
+    """Raise ``InvalidActionError`` for the first agent whose decisions are masked."""
+    for keys, fn, names, kind in (
+        (LEADER_DECISIONS, invalid_leaders, leader_names, "leader"),
+        (FOLLOWER_DECISIONS, invalid_followers, follower_names, "follower"),
+    ):
+        bad = fn(obs, actions)
+        if bad.any():
+            b, i = (int(x[0]) for x in np.nonzero(bad))
+            agent = names[i] if names else f"{kind}_{i}"
+            values = ", ".join(f"{k}={int(actions[k][b, i])}" for k in keys)
+            raise InvalidActionError(
+                f"invalid action of agent {agent!r} (env {b}): {values} is masked "
+                f"(n_invalid={int(bad.sum())}; use the action masks, or invalid='refuse')"
+            )
