@@ -20,8 +20,11 @@ def small(**kw) -> Scenario:
     return Scenario(K=100, T=T, **kw)
 
 
+LEGACY = {"obs": "printed", "actions": "flat", "invalid": "refuse"}  # the face before issue 12
+
+
 def make(B: int = 1, seed: int | None = 0, **kw) -> RLDCTorchEnv:
-    return RLDCTorchEnv(small(**kw), batch_size=B, seed=seed)
+    return RLDCTorchEnv(small(**kw), batch_size=B, seed=seed, **LEGACY)
 
 
 def taken_valid(td, group: str) -> torch.Tensor:
@@ -55,7 +58,8 @@ def test_spec_layout():
     assert env.full_action_spec["follower", "action"].n == 8 * M
     assert env.full_reward_spec["leader", "reward"].shape == (2, M, 1)
     assert env.full_reward_spec["follower", "reward"].shape == (2, N, 1)
-    assert set(env.done_keys) == {"done", "terminated", "truncated"}
+    assert {"done", "terminated", "truncated"} <= set(env.done_keys)
+    assert ("leader", "done") in env.done_keys and ("follower", "terminated") in env.done_keys
     assert env.leader_slices["lt"].stop == 4 * M + N
     assert env.follower_slices["td"].stop == 2 * M + 5 * N + 2 * C
 
