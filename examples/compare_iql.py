@@ -56,7 +56,7 @@ def main() -> None:
                 sys.executable, "-m", "rldc.train", *extra, f"seed={seed}",
                 f"train.episodes={args.episodes}", f"train.slots={args.slots}",
                 f"eval.episodes={args.eval}", f"eval.every={args.episodes}",
-                "tensorboard=false", "progress=false", f"hydra.run.dir={run}",
+                "tensorboard=false", "progress=off", f"hydra.run.dir={run}",
             ]  # fmt: skip
             subprocess.run(cmd, check=True, env={**os.environ})
             rows.setdefault(label, []).append(

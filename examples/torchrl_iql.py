@@ -163,6 +163,7 @@ def evaluate(
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for i in range(episodes):
             env.set_seed(eval_seed(i))
+            torch.manual_seed(eval_seed(i))  # the random policy's draws, reproducible
             r = env.rollout(env.scenario.T, greedy, break_when_any_done=False)
             out.append(float(r["next", "ee"].mean()))
     return out
