@@ -209,3 +209,10 @@ def test_factored_uniform_exploration_returns_half_the_time():
     allowed = r["leader", "er", "action_mask"].all(-1)
     assert 0.4 < er[allowed].mean() < 0.6  # flat uniform: P / (P + 4) = 0.9
     assert env.full_action_spec["leader", "er", "action"].n == 2
+
+
+def test_every_rewards_group_of_rewards_py_is_a_face_option():
+    assert set(modes.REWARD_GROUPS) == set(R.GROUPS)
+    for group in R.GROUPS:
+        env = tenv(2, reward="decisions", rewards=group)
+        check_env_specs(env, seed=0)

@@ -32,9 +32,10 @@ Options (each checked at construction; a bad value fails with one line naming th
   ``raise``     a masked action raises ``InvalidActionError`` naming the agent, the environment
                 and the decision values, before anything is stepped.
 ``rewards``
-  the group of per-decision reward functions read in ``decisions`` mode: ``paper`` (eq. 18-22
-  and r^DC as printed: AP cumulative over the episode, TD over the follower's own swarm, the
-  training defaults of ``rldc-train``). :data:`REWARD_GROUPS` is the one place groups are listed.
+  the group of per-decision rewards read in ``decisions`` mode, one of ``rldc.rewards.GROUPS``:
+  ``paper`` (eq. 18-22 and r^DC as printed: AP cumulative over the episode, TD over the
+  follower's own swarm), ``aligned`` and ``team`` (beyond the paper, docs/deep.md). Units above
+  are those of ``paper``; ``aligned``/``team`` rewards are efficiencies (bit/J) except r^AP.
 
 A decision is *invalid* exactly when the simulator would refuse it: ER = stay while a return is
 forced; LT masked on a stay; DC masked; FT masked while keeping the leader (FT is ignored on a
@@ -58,9 +59,9 @@ INVALID_MODES = ("refuse", "raise")
 LEADER_DECISIONS = ("er", "ap", "lt")
 FOLLOWER_DECISIONS = ("dc", "ft", "td")
 
-#: rewards group -> keyword arguments of the reward functions in ``rldc.rewards``. The lead's
-#: ``aligned`` group (rewards.py) plugs in here.
-REWARD_GROUPS: dict[str, dict[str, str]] = {"paper": {"ap": "cumulative", "td": "swarm"}}
+#: rewards group -> per-decision reward modes: the groups of ``rldc.rewards.GROUPS`` (the one
+#: place a group is looked up; a group added there is a face option here).
+REWARD_GROUPS: dict[str, dict[str, str]] = R.GROUPS
 
 #: Units of each per-decision reward (``decisions`` mode).
 REWARD_UNITS = {
@@ -94,9 +95,9 @@ class DecisionRewards:
     """Per-decision rewards of one rewards group from slot records (stateful: r^AP sums tasks)."""
 
     def __init__(self, sim: Simulator, group: str = "paper") -> None:
-        kw = reward_group(group)
-        self.group, self.sim, self.td_mode = group, sim, kw["td"]
-        self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, kw["ap"])
+        self.modes = reward_group(group)
+        self.group, self.sim = group, sim
+        self.ap = R.APReward(sim.B, sim.M, sim.sc.kappa, self.modes["ap"])
 
     def reset(self) -> None:
         """Start of an episode."""
@@ -104,15 +105,10 @@ class DecisionRewards:
 
     def __call__(self, rec: dict[str, NDArray]) -> dict[str, NDArray[np.float32]]:
         """{decision: (B, M) or (B, N) float32}; 0 for a decision not executed this slot."""
-        sim, eps = self.sim, rec["eps"]
-        out = {
-            "er": R.reward_er(rec),
-            "ap": np.where(eps, self.ap.observe(rec), 0.0),
-            "lt": np.where(eps, 0.0, R.reward_lt(rec)),
-            "dc": R.reward_dc(rec, sim.N),
-            "ft": R.reward_ft(rec, sim.sc),
-            "td": R.reward_td(rec, sim.sc, self.td_mode),
-        }
+        eps = rec["eps"]
+        out = dict(R.decision_rewards(rec, self.sim.sc, self.modes, self.ap))
+        out["ap"] = np.where(eps, out["ap"], 0.0)
+        out["lt"] = np.where(eps, 0.0, out["lt"])
         return {k: np.asarray(v, dtype=np.float32) for k, v in out.items()}
 
 
