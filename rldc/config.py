@@ -8,6 +8,7 @@ unknown keys and wrong types against these schemas; :func:`validate` checks valu
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -86,6 +87,7 @@ class TrainConfig:
     batch_envs: int = 1  # B environments stepped together
     checkpoint_every: int = 50  # episodes; 0 = only at the end
     resume: str | None = None  # a run directory to continue
+    overwrite: bool = False  # true: a run already in the output directory is removed first
     log_every: int = 1  # episodes between scalar logs
 
 
@@ -172,6 +174,8 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
         _fail("seed", c["seed"], "an integer >= 0")
     if not isinstance(c["threads"], int) or c["threads"] < 1:
         _fail("threads", c["threads"], "an integer >= 1")
+    if not isinstance(tr.get("overwrite", False), bool):
+        _fail("train.overwrite", tr["overwrite"], "true or false")
     if c["device"] not in ("auto", "cpu", "cuda"):
         _fail("device", c["device"], "one of auto, cpu, cuda")
     if c["progress"] not in ("auto", "on", "off"):
@@ -235,3 +239,108 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
             _fail("learner.storage", lr["storage"], "memory or memmap")
     scenario_from_cfg(c)
     return c
+
+
+# --------------------------------------------------------------------------------------------
+# partial configs (the Python API) and unknown-key suggestions
+
+LEARNER_SCHEMAS = {"tabular": TabularConfig, "dqn": DQNLearnerConfig}
+
+
+def schema_keys(kind: str = "tabular") -> list[str]:
+    """Every dotted key of the full config schema (with the ``kind`` learner)."""
+    base = OmegaConf.structured(Config)
+    base.learner = OmegaConf.structured(LEARNER_SCHEMAS.get(kind, TabularConfig))
+    out: list[str] = []
+
+    def walk(node: Any, prefix: str) -> None:
+        for k in node:
+            key = f"{prefix}{k}"
+            child = node._get_node(k)
+            if isinstance(child, DictConfig):
+                out.append(key)
+                walk(child, key + ".")
+            else:
+                out.append(key)
+
+    walk(base, "")
+    return out
+
+
+def suggest_key(key: str, kind: str = "tabular") -> str | None:
+    """The valid dotted key closest to ``key`` (``env.k`` -> ``env.K``), or None."""
+    import difflib
+
+    keys = schema_keys(kind) + [k for other in LEARNER_SCHEMAS for k in schema_keys(other)]
+    keys = list(dict.fromkeys(keys))
+    folded = {k.lower(): k for k in keys}
+    if key.lower() in folded:
+        return folded[key.lower()]
+    head, _, _ = key.rpartition(".")
+    same_level = [k for k in keys if k.rpartition(".")[0] == head] or keys
+    match = difflib.get_close_matches(key, same_level, n=1, cutoff=0.5)
+    return match[0] if match else None
+
+
+def unknown_key_message(key: str, kind: str = "tabular") -> str:
+    """``unknown config key env.k (did you mean env.K?)``."""
+    hint = suggest_key(key, kind)
+    return f"unknown config key {key}" + (f" (did you mean {hint}?)" if hint else "")
+
+
+def complete(cfg: Any) -> dict[str, Any]:
+    """A full plain config from a partial mapping, an OmegaConf config or a :class:`Config`.
+
+    Missing keys take the schema defaults (the paper scenario, tabular RLDC, the default budget);
+    ``env.T`` follows ``train.slots`` and ``env.no_swarm`` follows ``algo.no_swarm`` unless given.
+    Unknown keys raise ConfigError naming the closest valid key.
+    """
+    if isinstance(cfg, Config):
+        user = OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True)
+    elif isinstance(cfg, DictConfig):
+        user = OmegaConf.to_container(cfg, resolve=True)
+    elif isinstance(cfg, dict) or hasattr(cfg, "items"):
+        user = OmegaConf.to_container(OmegaConf.create(dict(cfg)), resolve=True)
+    else:
+        raise ConfigError(
+            f"config must be a mapping or rldc.config.Config, got {type(cfg).__name__}"
+        )
+    user = {k: v for k, v in user.items() if k != "hydra"}
+    learner = user.get("learner")
+    if learner is None or learner == MISSING or learner == "???":
+        learner = {}
+    if not isinstance(learner, dict):
+        raise ConfigError(f"learner={learner!r}: must be a mapping with a kind (tabular or dqn)")
+    kind = learner.get("kind", "tabular")
+    if kind not in LEARNER_SCHEMAS:
+        _fail("learner.kind", kind, "tabular or dqn")
+    base = OmegaConf.structured(Config)
+    base.learner = OmegaConf.structured(LEARNER_SCHEMAS[kind])
+    env = dict(user.get("env") or {})
+    explicit_T, explicit_ns = "T" in env, "no_swarm" in env
+    try:
+        merged = OmegaConf.merge(base, {**user, "learner": learner})
+    except Exception as err:  # noqa: BLE001 - OmegaConf raises several kinds; one line for each
+        key = getattr(err, "full_key", None)
+        msg = str(err).splitlines()[0]
+        if key and type(err).__name__ in ("ConfigKeyError", "ConfigAttributeError"):
+            raise ConfigError(unknown_key_message(str(key), kind)) from None
+        raise ConfigError(f"{key}: {msg}" if key else msg) from None
+    c = OmegaConf.to_container(merged, resolve=True)
+    if not explicit_T:
+        c["env"]["T"] = c["train"]["slots"]
+    if not explicit_ns:
+        c["env"]["no_swarm"] = c["algo"]["no_swarm"]
+    return c
+
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._+@-]")
+
+
+def safe_name(text: str) -> str:
+    """A file/directory name that pastes unquoted into a shell and into a Hydra override: no
+    ``=`` or ``,`` (``env.K=1000,seed=1`` -> ``env.K-1000+seed-1`` with Hydra's separators set to
+    ``-`` and ``+``; ``[64,64]`` -> ``64-64``)."""
+    text = text.replace("=", "-").replace(",", "-").replace("/", "_").replace(":", "-")
+    text = re.sub(r"[\[\](){}'\" ]", "", text)
+    return _UNSAFE.sub("_", text) or "default"

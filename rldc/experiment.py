@@ -6,11 +6,16 @@
 
 from __future__ import annotations
 
+import errno
+import glob
 import math
 import os
+import shutil
+import signal
 import subprocess
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,22 +23,140 @@ import numpy as np
 
 from rldc import checkpoint as ckpt
 from rldc.algos.coordinator import DECISIONS, Coordinator, Decision
-from rldc.config import scenario_from_cfg, validate
+from rldc.config import ConfigError, complete, scenario_from_cfg, validate
 from rldc.envs.simulator import Simulator
 from rldc.logging import Progress, RunLogger, custom_scalars_layout, write_json_atomic
 from rldc.metrics import RecordMeans
 
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
+CONFIG = "config.json"
 EVAL_SEED = (
     2**31 - 1
 )  # evaluation episodes use SeedSequence([EVAL_SEED, i]): disjoint from training
 # Run settings that may change when a run is resumed or re-evaluated.
 RESUMABLE_KEYS = (
-    "train.episodes", "train.resume", "train.checkpoint_every", "train.log_every",
-    "eval", "name", "progress", "tensorboard", "device", "threads",
+    "train.episodes", "train.resume", "train.overwrite", "train.checkpoint_every",
+    "train.log_every", "eval", "name", "progress", "tensorboard", "device", "threads",
 )  # fmt: skip
+# The files a run writes (removed by train.overwrite=true); Hydra's .hydra/ and log are the CLI's.
+RUN_FILES = (CHECKPOINT, CHECKPOINT + ".tmp", SUMMARY, CONFIG, "metrics.csv",
+             "events.out.tfevents.*", "eval_*.json", "replay*")  # fmt: skip
 CRASH_ENV = "RLDC_CRASH_AFTER_EPISODE"  # tests: simulate a kill right after this episode
+
+
+class RunError(RuntimeError):
+    """A run cannot start, resume or continue (one line, naming the directory and the fix)."""
+
+
+class Interrupted(RuntimeError):
+    """Training stopped on SIGINT/SIGTERM after checkpointing; ``exit_code`` is 128 + signal."""
+
+    def __init__(self, signum: int, episode: int, out: Path) -> None:
+        self.signum, self.episode, self.out = signum, episode, out
+        self.exit_code = 128 + signum
+        name = signal.Signals(signum).name
+        super().__init__(f"{name}: stopped after episode {episode}, checkpoint in {out}")
+
+
+def is_run(directory: str | Path) -> bool:
+    """Whether ``directory`` already holds an rldc run (a config, checkpoint or summary)."""
+    d = Path(directory)
+    return any((d / name).exists() for name in (CONFIG, CHECKPOINT, SUMMARY))
+
+
+def clear_run(directory: str | Path) -> None:
+    """Remove the files of a run (``RUN_FILES``) from ``directory``; other files stay."""
+    d = Path(directory)
+    for pattern in RUN_FILES:
+        for p in glob.glob(str(d / glob.escape(pattern).replace("[*]", "*"))):
+            if os.path.isdir(p) and not os.path.islink(p):
+                shutil.rmtree(p)
+            else:
+                os.unlink(p)
+
+
+def _flat(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _ignored(key: str, ignore: Sequence[str]) -> bool:
+    return any(key == i or key.startswith(i + ".") for i in ignore)
+
+
+def config_diff(
+    run: Mapping[str, Any], now: Mapping[str, Any], ignore: Sequence[str] = RESUMABLE_KEYS
+) -> list[str]:
+    """``["env.K: 500 in the run, 100 now", ...]`` for every differing key not in ``ignore``."""
+    a, b = _flat(run), _flat(now)
+    out = []
+    for key in sorted(set(a) | set(b)):
+        if _ignored(key, ignore) or a.get(key, "<unset>") == b.get(key, "<unset>"):
+            continue
+        out.append(f"{key}: {a.get(key, '<unset>')} in the run, {b.get(key, '<unset>')} now")
+    return out
+
+
+def check_resume(run_dir: str | Path, c: Mapping[str, Any]) -> tuple[dict, dict]:
+    """Load ``run_dir``'s checkpoint for config ``c``; RunError (one line) when it is not a run
+    or when a setting that a resume must keep differs. Reads only."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise RunError(f"cannot resume {run}: no such directory")
+    if not (run / CHECKPOINT).exists():
+        what = "holds no checkpoint yet" if is_run(run) else "is not an rldc run (no checkpoint)"
+        raise RunError(f"cannot resume {run}: it {what}")
+    meta, payload = ckpt.load_checkpoint(run / CHECKPOINT)
+    if meta.get("fingerprint") != run_meta(c)["fingerprint"]:
+        saved = meta.get("config")
+        if saved is None and (run / CONFIG).exists():
+            import json
+
+            saved = json.loads((run / CONFIG).read_text())
+        diff = config_diff(saved, c) if saved is not None else []
+        detail = "; ".join(diff) if diff else "the run's settings differ from these"
+        raise RunError(f"cannot resume {run}: {detail}")
+    return meta, payload
+
+
+def resume_command(out: str | Path) -> str:
+    """The shell command that continues the run in ``out``."""
+    import shlex
+
+    return f"rldc-train train.resume={shlex.quote(str(out))}"
+
+
+def eval_command(out: str | Path) -> str:
+    """The shell command that evaluates the run in ``out``."""
+    import shlex
+
+    return f"rldc-eval run={shlex.quote(str(out))}"
+
+
+def check_writable(directory: str | Path) -> None:
+    """RunError when ``directory`` (or its nearest existing parent) cannot be written."""
+    d = Path(directory).absolute()
+    probe = d
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise RunError(f"cannot write to {d}: {probe} is read-only")
+
+
+def os_error_line(err: OSError) -> str:
+    """One line for an OSError: what failed on which file (``No space left on device: ...``)."""
+    what = err.strerror or str(err)
+    if err.errno == errno.ENOSPC:
+        what = "no space left on device"
+    where = f" writing {err.filename}" if err.filename else ""
+    return f"{what}{where}"
 
 
 def train_seed(seed: int, episode: int) -> int:
@@ -63,15 +186,17 @@ def git_revision() -> str:
 
 
 def resolve_device(name: str) -> str:
-    """'auto' -> 'cuda' when available, else 'cpu'."""
+    """'auto' -> 'cuda' when available, else 'cpu'; 'cuda' without CUDA raises ConfigError."""
+    import torch
+
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(
+            "device='cuda': CUDA is not available here (torch "
+            f"{torch.__version__}, {torch.cuda.device_count()} GPUs); use device=cpu or device=auto"
+        )
     if name != "auto":
         return name
-    try:
-        import torch
-
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    except ImportError:
-        return "cpu"
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: str):
@@ -189,26 +314,35 @@ def learner_stats(coord: Coordinator, prefix: str) -> dict[str, float]:
 
 
 def evaluate(
-    sim: Simulator, coord: Coordinator, episodes: int, rngs: dict[str, np.random.Generator]
+    sim: Simulator,
+    coord: Coordinator,
+    episodes: int,
+    rngs: dict[str, np.random.Generator],
+    first: int = 0,
 ) -> list[float]:
     """Greedy (epsilon = 0, no learning) episodes on the evaluation seeds; their mean E^effi.
 
     The policy's generators (tie-breaking, fixed rules) are re-seeded per evaluation episode and
     restored afterwards, so evaluation is reproducible and leaves training untouched.
     """
-    return [r["ee_mean"] for r in evaluate_episodes(sim, coord, episodes, rngs)]
+    return [r["ee_mean"] for r in evaluate_episodes(sim, coord, episodes, rngs, first)]
 
 
 def evaluate_episodes(
-    sim: Simulator, coord: Coordinator, episodes: int, rngs: dict[str, np.random.Generator]
+    sim: Simulator,
+    coord: Coordinator,
+    episodes: int,
+    rngs: dict[str, np.random.Generator],
+    first: int = 0,
 ) -> list[dict[str, Any]]:
-    """:func:`evaluate` returning each episode's :func:`run_episode` result (with the
-    ``record/...`` means). Greedy DQN heads draw nothing from their generators at epsilon 0,
-    so every generator of the training run is left as it was (tested)."""
+    """:func:`evaluate` (evaluation episodes first .. first+episodes-1) returning each episode's
+    :func:`run_episode` result (with the ``record/...`` means). Greedy DQN heads draw nothing
+    from their generators at epsilon 0, so every generator of the training run is left as it was
+    (tested)."""
     saved = {k: r.bit_generator.state for k, r in rngs.items()}
     out = []
     try:
-        for i in range(episodes):
+        for i in range(first, first + episodes):
             for j, r in enumerate(rngs.values()):
                 r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
             out.append(run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False))
@@ -218,11 +352,13 @@ def evaluate_episodes(
     return out
 
 
-def ci95(values: list[float]) -> float:
-    """Half-width of a normal-approximation 95% confidence interval of the mean (0 for n < 2)."""
-    if len(values) < 2:
-        return 0.0
-    return float(1.96 * np.std(values, ddof=1) / math.sqrt(len(values)))
+def ci95(values: Sequence[float]) -> float:
+    """Student-t 95% half-width of the mean (``rldc.analysis.mean_ci``, the one interval used by
+    summaries, reports and plots); 0.0 for fewer than 2 values (JSON holds no NaN)."""
+    from rldc.analysis import mean_ci
+
+    half = mean_ci(values).ci95
+    return float(half) if math.isfinite(half) else 0.0
 
 
 def run_meta(c: dict[str, Any]) -> dict[str, Any]:
@@ -250,12 +386,62 @@ LAYOUT = {
 }
 
 
+class _StopSignals:
+    """SIGINT/SIGTERM set a flag (the loop checkpoints after the current episode and stops); a
+    second SIGINT stops at once. Only installed in the main thread; restored on exit."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def install(self) -> _StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signum = signum
+        import logging
+
+        logging.getLogger("rldc").warning(
+            "%s: checkpointing after this episode (Ctrl-C again to stop at once, keeping the "
+            "last checkpoint)",
+            signal.Signals(signum).name,
+        )
+
+    def restore(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+
 def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
-    """Train (or resume) one run into ``out_dir``; returns and writes the summary."""
-    c = validate(cfg)
+    """Train (or resume) one run into ``out_dir``; returns and writes the summary.
+
+    ``cfg`` may be partial (a mapping or :class:`rldc.config.Config`): missing keys take the schema
+    defaults. Everything is checked before anything is written: a bad value raises ConfigError,
+    a refused resume or an existing run in ``out_dir`` (without ``train.overwrite``) RunError.
+    SIGINT/SIGTERM checkpoint after the current episode and raise :class:`Interrupted`.
+    """
+    c = validate(complete(cfg))
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    tr, ev = c["train"], c["eval"]
     device = resolve_device(c["device"])
+    payload = None
+    if tr["resume"]:
+        _, payload = check_resume(tr["resume"], c)
+    elif is_run(out) and not tr["overwrite"]:
+        raise RunError(
+            f"{out} already holds a run: continue it with train.resume={out}, or start afresh "
+            "with train.overwrite=true"
+        )
+    check_writable(out)
+    if not tr["resume"] and tr["overwrite"]:
+        clear_run(out)
+    out.mkdir(parents=True, exist_ok=True)
     import torch
 
     torch.set_num_threads(c["threads"])
@@ -263,13 +449,10 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     # Evaluation always runs single environments on the evaluation seeds, whatever train.batch_envs.
     esim = Simulator(sim.sc, batch_size=1, seed=0)
     ecoord = coord.on(esim)
-    tr, ev = c["train"], c["eval"]
-    write_json_atomic(out / "config.json", c)
+    write_json_atomic(out / CONFIG, c)
     state = {"episode": 0, "global_step": 0, "wall_s": 0.0, "eval_history": []}
     resumed = False
-    if tr["resume"]:
-        path = Path(tr["resume"]) / CHECKPOINT
-        _, payload = ckpt.load_checkpoint(path, expect_meta=run_meta(c))
+    if payload is not None:
         coord.load_state_dict(payload["coordinator"])
         for k, r in rngs.items():
             ckpt.set_numpy_rng_state(r, payload["rngs"][k])
@@ -289,8 +472,10 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     t_mark = time.perf_counter()  # wall time is accumulated into state["wall_s"] at each save
     crash_after = int(os.environ.get(CRASH_ENV, "-1"))
 
+    saved_episode = state["episode"] if resumed else None
+
     def save() -> None:
-        nonlocal t_mark
+        nonlocal t_mark, saved_episode
         now = time.perf_counter()
         state["wall_s"] += now - t_mark
         t_mark = now
@@ -301,8 +486,18 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             "rngs": {k: ckpt.numpy_rng_state(r) for k, r in rngs.items()},
             "torch_rng": ckpt.torch_rng_state(),
         }
-        logger.flush()  # everything logged up to the checkpoint is on disk before it
-        ckpt.save_checkpoint(out / CHECKPOINT, payload, meta=run_meta(c))
+        try:
+            logger.flush()  # everything logged up to the checkpoint is on disk before it
+            ckpt.save_checkpoint(out / CHECKPOINT, payload, meta={**run_meta(c), "config": c})
+        except OSError as err:
+            kept = (
+                f"the last checkpoint (episode {saved_episode}) is intact; free space and "
+                f"continue with: {resume_command(out)}"
+                if saved_episode is not None
+                else "no checkpoint was written yet"
+            )
+            raise RunError(f"{os_error_line(err)}; {kept}") from err
+        saved_episode = state["episode"]
 
     # The exploration schedule's budget (slots per environment) is the one the run started with:
     # extending a finished run (a larger train.episodes on resume) keeps its schedule.
@@ -328,6 +523,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     if not resumed and ev["episodes"] > 0 and coord.learners:
         # The untrained policy (zero tables: random tie-breaking) as the curve's starting point.
         run_eval(0, 0)
+    stop = _StopSignals().install()
     try:
         for episode in range(state["episode"], tr["episodes"]):
             first = episode * tr["slots"]
@@ -373,7 +569,15 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
                 save()
             if episode + 1 == crash_after:
                 os._exit(3)
+            if stop.signum is not None and episode + 1 < tr["episodes"]:
+                if saved_episode != episode + 1:
+                    save()
+                raise Interrupted(stop.signum, episode + 1, out)
+    except BaseException:
+        logger.close()
+        raise
     finally:
+        stop.restore()
         progress.close()
     wall = state["wall_s"] + (time.perf_counter() - t_mark)
     train_slots = state["global_step"]
@@ -396,17 +600,44 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         "config": c,
         "git_revision": git_revision(),
     }
-    logger.hparams(_flat_hparams(c), {"hparam/eval_ee": summary["eval_ee_mean"]})
-    logger.close()
-    write_json_atomic(out / SUMMARY, summary)
+    try:
+        logger.hparams(_flat_hparams(c), {"hparam/eval_ee": summary["eval_ee_mean"]})
+        logger.close()
+        write_json_atomic(out / SUMMARY, summary)
+    except OSError as err:
+        raise RunError(
+            f"{os_error_line(err)}; the final checkpoint is intact: free space and write the "
+            f"summary with: {resume_command(out)}"
+        ) from err
     return summary
 
 
-def evaluate_run(run_dir: str | Path, episodes: int | None = None) -> dict[str, Any]:
-    """Greedy evaluation of a saved run's policy; writes eval_summary.json in the run dir."""
+def eval_name(episodes: int, first: int = 0, env: Mapping[str, Any] | None = None) -> str:
+    """File name of an evaluation that says what was evaluated (shell- and Hydra-safe):
+    ``eval_episodes-5.json``, ``eval_env.K-1000+env.v-30+episodes-10+first-100.json``."""
+    from rldc.config import safe_name
+
+    parts = [f"env.{k}-{v}" for k, v in sorted((env or {}).items())]
+    parts.append(f"episodes-{episodes}")
+    if first:
+        parts.append(f"first-{first}")
+    return "eval_" + safe_name("+".join(parts)) + ".json"
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    episodes: int | None = None,
+    *,
+    first: int = 0,
+    env: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Greedy evaluation of a saved run's policy on evaluation episodes first .. first+episodes-1
+    (default: the run's own ``eval.episodes``, from 0), optionally on another scenario (``env``
+    overrides, e.g. ``{"K": 1000, "v": 30.0}``). Writes ``<run>/eval_<what>.json`` (see
+    :func:`eval_name`) and returns the result, with its ``path``."""
     run = Path(run_dir)
     summary_path = run / SUMMARY
-    cfg_path = run / "config.json"
+    cfg_path = run / CONFIG
     if not (run / CHECKPOINT).exists():
         raise ckpt.CheckpointError(f"no checkpoint in {run} (expected {run / CHECKPOINT})")
     import json
@@ -415,21 +646,46 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None) -> dict[str, 
     if not source.exists():
         raise ckpt.CheckpointError(f"{run} holds no config.json or summary.json")
     data = json.loads(source.read_text())
-    c = validate(data.get("config", data))
-    sim, coord, rngs = build(c, resolve_device(c["device"]))
+    c = validate(data.get("config", data) if source == summary_path else data)
+    n = c["eval"]["episodes"] if episodes is None else episodes
+    if not isinstance(n, int) or n < 1:
+        raise ConfigError(f"episodes={n!r}: must be an integer >= 1")
+    if not isinstance(first, int) or first < 0:
+        raise ConfigError(f"first={first!r}: must be an integer >= 0")
+    env = dict(env or {})
+    for key in env:
+        if key not in c["env"]:
+            from rldc.config import unknown_key_message
+
+            raise ConfigError(unknown_key_message(f"env.{key}"))
+        if key in ("T", "no_swarm"):
+            raise ConfigError(f"env.{key}: fixed by the trained run, cannot be changed here")
+    e = dict(c, env={**c["env"], **env})
+    e = validate(e)
+    _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
+    sim, coord, rngs = build(e, resolve_device(c["device"]))
     sim = Simulator(sim.sc, batch_size=1, seed=0)
     coord = coord.on(sim)
-    _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
-    coord.load_state_dict(payload["coordinator"])
-    n = c["eval"]["episodes"] if episodes is None else episodes
-    values = evaluate(sim, coord, n, rngs)
+    try:
+        coord.load_state_dict(payload["coordinator"])
+    except (ValueError, KeyError, RuntimeError) as err:
+        what = ", ".join(f"env.{k}={v}" for k, v in env.items()) or "this scenario"
+        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ckpt.CheckpointError(
+            f"the policy in {run} cannot act with {what}: {first_line}"
+        ) from None
+    values = evaluate(sim, coord, n, rngs, first=first)
+    path = run / eval_name(n, first, env)
     result = {
-        "eval_ee_mean": float(np.mean(values)) if values else 0.0,
-        "eval_ee_std": float(np.std(values)) if values else 0.0,
+        "eval_ee_mean": float(np.mean(values)),
+        "eval_ee_std": float(np.std(values)),
         "eval_ee_ci95": ci95(values),
         "eval_ee": values,
         "eval_episodes": n,
+        "eval_first": first,
+        "env_overrides": env,
         "checkpoint_episode": payload["state"]["episode"],
+        "path": str(path),
     }
-    write_json_atomic(run / "eval_summary.json", result)
+    write_json_atomic(path, result)
     return result

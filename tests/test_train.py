@@ -17,7 +17,7 @@ from rldc.algos.coordinator import Coordinator
 from rldc.checkpoint import CheckpointError, load_checkpoint
 from rldc.config import ConfigError, validate
 from rldc.envs.simulator import Simulator
-from rldc.experiment import CRASH_ENV, evaluate_run, train
+from rldc.experiment import CRASH_ENV, RunError, evaluate_run, train
 from rldc.learners.tabular import TabularLearner
 from rldc.logging import read_metrics_csv
 from rldc.scenario import Scenario
@@ -143,7 +143,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path: Path) -> None:
 
 def test_corrupt_or_mismatched_checkpoint_refused(make_cfg, tmp_path: Path) -> None:
     train(make_cfg(), tmp_path / "run")
-    with pytest.raises(CheckpointError, match="tiny|written for|fingerprint"):
+    with pytest.raises(RunError, match=r"env\.K: 60 in the run, 61 now"):
         train(make_cfg("env.K=61", f"train.resume={tmp_path / 'run'}"), tmp_path / "run")
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "checkpoint.pt").write_bytes(b"not a checkpoint")
@@ -165,7 +165,8 @@ def test_multirun_joblib_four_runs(tmp_path: Path) -> None:
     }
     assert seen == {("rldc", 0), ("rldc", 1), ("fixed_swarm", 0), ("fixed_swarm", 1)}
     names = sorted(p.parent.name for p in summaries)
-    assert names[0].startswith("0_") and "algo=rldc" in names[0] and "seed=0" in names[0]
+    assert names[0].startswith("0_") and "algo-rldc" in names[0] and "seed-0" in names[0]
+    assert not any(c in n for n in names for c in "=,")  # they paste unquoted into train.resume=
 
 
 # --------------------------------------------------------------------------- configs
@@ -227,7 +228,7 @@ def test_rldc_eval_reads_a_saved_policy(make_cfg, tmp_path: Path) -> None:
     res = evaluate_run(tmp_path, episodes=2)
     # a fixed policy on the same evaluation seeds reproduces the run's own evaluation
     assert res["eval_ee"] == pytest.approx(summary["eval_ee"])
-    assert json.loads((tmp_path / "eval_summary.json").read_text())["eval_episodes"] == 2
+    assert json.loads((tmp_path / "eval_episodes-2.json").read_text())["eval_episodes"] == 2
     r = subprocess.run([sys.executable, "-m", "rldc.evaluate", f"run={tmp_path / 'nope'}"],
                        capture_output=True, text=True, cwd=REPO)  # fmt: skip
     assert r.returncode == 2 and "no checkpoint" in r.stderr

@@ -25,6 +25,7 @@ train:
   batch_envs: 1
   checkpoint_every: 50
   resume: null
+  overwrite: false
   log_every: 1
 
 eval:
@@ -36,9 +37,9 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        kv_sep: "="
-        item_sep: ","
-        exclude_keys: [train.resume, progress, name, hydra.launcher.n_jobs]
+        kv_sep: "-"   # run directory names hold no '=' or ',' (they paste into train.resume=)
+        item_sep: "+"
+        exclude_keys: [train.resume, train.overwrite, progress, name, hydra.launcher.n_jobs]
   run:
     dir: runs/${name}/${rldc_dirname:${hydra.job.override_dirname}}
   sweep:
