@@ -1,46 +1,91 @@
-"""``rldc-eval run=<run dir> [episodes=N]``: greedy evaluation of a saved policy."""
+"""``rldc-eval run=<run dir> [episodes=N] [first=I] [env.<key>=<value> ...]``: greedy evaluation
+of a saved policy, on the run's scenario or another one, on the evaluation seeds or others."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 from rldc.checkpoint import CheckpointError
 from rldc.config import ConfigError
 
-USAGE = "usage: rldc-eval run=<run dir> [episodes=N]"
+DESCRIPTION = """Greedy evaluation (epsilon = 0, no learning) of the policy saved in a run
+directory. Evaluation episode i uses the environment seed SeedSequence([2**31 - 1, i]), the same
+for every run (common random numbers); episodes=N first=I evaluates episodes I .. I+N-1. The
+result is written beside the run as eval_<what>.json, named after what was evaluated, so
+evaluations never overwrite each other."""
+
+EPILOG = """examples:
+  rldc-eval run=runs/default/default                       # the run's own eval.episodes
+  rldc-eval run=runs/default/default episodes=20 first=100  # 20 other seeds
+  rldc-eval run=runs/default/default env.K=1000 env.v=30    # the same policy, another scenario
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rldc-eval",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "args",
+        nargs="*",
+        metavar="key=value",
+        help="run=<run dir> (required); episodes=N (>= 1, default: the run's eval.episodes); "
+        "first=I (>= 0, default 0); env.<key>=<value> (any scenario parameter but T and no_swarm)",
+    )
+    return p
+
+
+def _number(key: str, text: str, low: int) -> int:
+    if not text.lstrip("-").isdigit() or int(text) < low:
+        raise ConfigError(f"{key}={text!r}: must be an integer >= {low}")
+    return int(text)
+
+
+def _value(text: str):
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    opts = {}
-    for a in args:
-        key, sep, value = a.partition("=")
-        if not sep or key not in ("run", "episodes"):
-            print(f"rldc-eval: unknown argument {a!r}\n{USAGE}", file=sys.stderr)
-            return 2
-        opts[key] = value
-    if "run" not in opts:
-        print(USAGE, file=sys.stderr)
-        return 2
-    episodes = None
-    if "episodes" in opts:
-        if not opts["episodes"].isdigit():
-            print(
-                f"rldc-eval: episodes={opts['episodes']!r}: must be an integer >= 0",
-                file=sys.stderr,
-            )
-            return 2
-        episodes = int(opts["episodes"])
-    from rldc.experiment import evaluate_run
-
+    """Entry point of ``rldc-eval``; returns the exit status (2 for a bad argument or run)."""
+    ns = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    opts: dict[str, str] = {}
+    env: dict[str, object] = {}
     try:
-        res = evaluate_run(opts["run"], episodes)
+        for a in ns.args:
+            key, sep, value = a.partition("=")
+            if not sep:
+                raise ConfigError(f"argument {a!r}: expected key=value (see rldc-eval --help)")
+            if key.startswith("env."):
+                env[key[4:]] = _value(value)
+            elif key in ("run", "episodes", "first"):
+                opts[key] = value
+            else:
+                raise ConfigError(
+                    f"unknown argument {key!r}: use run=, episodes=, first= or env.<key>="
+                )
+        if not opts.get("run"):
+            raise ConfigError("run=<run dir> is required (see rldc-eval --help)")
+        episodes = _number("episodes", opts["episodes"], 1) if "episodes" in opts else None
+        first = _number("first", opts["first"], 0) if "first" in opts else 0
+        from rldc.experiment import evaluate_run
+
+        res = evaluate_run(opts["run"], episodes, first=first, env=env)
     except (CheckpointError, ConfigError) as err:
         print(f"rldc-eval: {err}", file=sys.stderr)
         return 2
     print(
         f"eval E^effi {res['eval_ee_mean']:.2f} +- {res['eval_ee_ci95']:.2f} bit/J over "
         f"{res['eval_episodes']} episodes (checkpoint at episode {res['checkpoint_episode']})"
+        f" -> {res['path']}"
     )
     return 0
 

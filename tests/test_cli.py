@@ -1,0 +1,156 @@
+"""rldc-train / rldc-eval as a user types them (few, tiny subprocesses)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from rldc.checkpoint import load_checkpoint
+from rldc.experiment import CRASH_ENV
+
+from .conftest import REPO
+
+TINY = ["env=tiny", "train.slots=10", "eval.episodes=2", "eval.every=2", "progress=off"]
+
+
+def _env(extra: dict | None = None) -> dict:
+    path = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
+    return {**os.environ, "PYTHONPATH": path, **(extra or {})}
+
+
+def _train(args: list[str], cwd: Path, extra: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rldc.train", *args], cwd=cwd, env=_env(extra),
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+
+
+def _lines(text: str) -> list[str]:
+    return [ln for ln in text.splitlines() if ln.strip()]
+
+
+def _snapshot(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_run_lifecycle(tmp_path: Path) -> None:
+    """Existing run refused; refused resume one line, run unchanged; resume alone continues with
+    the saved config and writes only there; overwrite starts afresh; bad keys are one line."""
+    args = [*TINY, "train.episodes=3", "train.checkpoint_every=1"]
+    r = _train(args, tmp_path, {CRASH_ENV: "2"})
+    assert r.returncode == 3, r.stderr
+    (run,) = (tmp_path / "runs" / "default").iterdir()
+    assert "=" not in run.name and "," not in run.name
+    assert load_checkpoint(run / "checkpoint.pt")[1]["state"]["episode"] == 2
+
+    r = _train(args, tmp_path)  # the same command again
+    assert r.returncode == 2 and len(_lines(r.stderr)) == 1 and "already holds a run" in r.stderr
+
+    before = _snapshot(run)
+    rel = f"runs/default/{run.name}"
+    r = _train([f"train.resume={rel}", "env=tiny", "env.K=100", "env.S_L=1"], tmp_path)
+    assert r.returncode == 2 and _lines(r.stderr) == [
+        f"rldc-train: cannot resume {rel}: env.K: 60 in the run, 100 now; "
+        "env.S_L: 6 in the run, 1 now"
+    ], r.stderr
+    assert _snapshot(run) == before
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    r = _train([f"train.resume={run}"], elsewhere)  # resume alone, from another directory
+    assert r.returncode == 0, r.stderr
+    assert list(elsewhere.iterdir()) == []  # no runs/default/default, no .hydra
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["train_episodes"] == 3 and summary["config"]["env"]["K"] == 60
+    last = _lines(r.stdout + r.stderr)[-1]
+    assert f"rldc-train train.resume={run}" in last and f"rldc-eval run={run}" in last
+
+    r = _train([f"train.resume={tmp_path / 'nope'}"], elsewhere)
+    assert r.returncode == 2 and len(_lines(r.stderr)) == 1 and "no such directory" in r.stderr
+    assert not (tmp_path / "nope").exists() and list(elsewhere.iterdir()) == []
+
+    r = _train([*args, "train.overwrite=true"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert len(list(run.glob("events.out.tfevents.*"))) == 1
+
+    r = _train(["env.k=5"], tmp_path)
+    assert r.returncode == 2
+    assert _lines(r.stderr) == ["rldc-train: config error: unknown config key env.k "
+                                "(did you mean env.K?)"]  # fmt: skip
+
+
+def test_sweep_validates_first_isolates_failures_and_reruns(tmp_path: Path) -> None:
+    sweep = tmp_path / "sw"
+    common = ["-m", *TINY, "train.episodes=2", f"hydra.sweep.dir={sweep}"]
+    r = _train([*common, "env.S_L=11,1,2"], tmp_path)
+    assert r.returncode == 2 and not sweep.exists(), r.stderr
+    assert _lines(r.stderr)[-1].startswith("env.S_L=11: must be")
+
+    r = _train([*common, "seed=0,1"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    job0, job1 = sorted(p for p in sweep.iterdir() if p.is_dir())
+    before = _snapshot(job0)
+    (job1 / "summary.json").unlink()  # job 1 "was killed": its resume hits a corrupt checkpoint
+    (job1 / "checkpoint.pt").write_bytes(b"garbage")
+
+    r = _train([*common, "seed=0,1,2"], tmp_path)
+    assert r.returncode == 1
+    assert "finished earlier, skipped" in r.stdout + r.stderr
+
+    def run_files(snap: dict) -> dict:  # Hydra's .hydra/ and log are rewritten per launch
+        return {k: v for k, v in snap.items() if not k.startswith((".hydra", "train.log"))}
+
+    assert run_files(_snapshot(job0)) == run_files(before)  # skipped: untouched
+    assert "1 of 3 sweep jobs failed" in r.stderr and job1.name in r.stderr
+    assert "corrupt" in r.stderr
+    (job2,) = [p for p in sweep.iterdir() if p.name.startswith("2_")]
+    assert (job2 / "summary.json").exists()  # the failure did not stop the next job
+
+
+def test_sigterm_checkpoints_and_prints_the_resume_command(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    args = [*TINY, "train.episodes=100000", "train.checkpoint_every=1000", f"hydra.run.dir={run}"]
+    p = subprocess.Popen([sys.executable, "-m", "rldc.train", *args], cwd=tmp_path, env=_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.time() + 120
+    while not (run / "metrics.csv").exists() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.2)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 143, err
+    assert "Traceback" not in err and "continue with: rldc-train train.resume=run" in err
+    episode = load_checkpoint(run / "checkpoint.pt")[1]["state"]["episode"]
+    assert 0 < episode < 100000 and f"after episode {episode}" in err
+
+
+def test_rldc_eval_cli(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "rldc.evaluate", "--help"], env=_env(),
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0 and "env.<key>" in r.stdout and "first=" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "rldc.evaluate", f"run={tmp_path}", "episodes=0"],
+                       env=_env(), capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 2 and _lines(r.stderr) == [
+        "rldc-eval: episodes='0': must be an integer >= 1"
+    ]
+
+
+def test_wheel_ships_the_configs(tmp_path: Path) -> None:
+    """The built wheel holds every config file (CI also installs it and trains from /tmp)."""
+    pytest.importorskip("setuptools")
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                        "-q", "-w", str(tmp_path), str(REPO)], capture_output=True, text=True,
+                       timeout=300)  # fmt: skip
+    if r.returncode != 0 and "No module named pip" in r.stderr:
+        pytest.skip("pip is not available")
+    assert r.returncode == 0, r.stderr
+    (wheel,) = tmp_path.glob("rldc-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    wanted = {str(p.relative_to(REPO)) for p in (REPO / "rldc" / "conf").rglob("*.yaml")}
+    assert wanted and wanted <= names, sorted(wanted - names)

@@ -1,0 +1,241 @@
+"""Runs a researcher can trust, through the Python API: resume checks, overwrite, partial configs,
+signals, disk errors, evaluation on other scenarios and seeds, the confidence interval."""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+import re
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rldc import experiment as X
+from rldc.analysis import mean_ci
+from rldc.checkpoint import load_checkpoint
+from rldc.config import Config, ConfigError, TrainConfig, complete, safe_name
+from rldc.experiment import Interrupted, RunError, ci95, evaluate_run, train
+from rldc.scenario import Scenario
+
+from .conftest import REPO
+
+TINY_ENV = {"M": 2, "N": 4, "K": 60, "W": 900.0}
+TINY = {
+    "env": TINY_ENV,
+    "train": {"episodes": 3, "slots": 10},
+    "eval": {"episodes": 2, "every": 2},
+    "progress": "off",
+    "tensorboard": False,
+}
+
+
+def _snapshot(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def _with(base: dict, **train: object) -> dict:
+    c = json.loads(json.dumps(base))
+    c["train"].update(train)
+    return c
+
+
+# ------------------------------------------------------------------ item 1: resume checked first
+def test_refused_resume_names_each_key_and_leaves_the_run_unchanged(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    train(TINY, run)
+    before = _snapshot(run)
+    bad = _with(TINY, resume=str(run))
+    bad["env"] = {**TINY_ENV, "K": 100}
+    bad["learner"] = {"kind": "tabular", "beta": 0.2}
+    with pytest.raises(RunError) as info:
+        train(bad, run)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert "env.K: 60 in the run, 100 now" in msg and "learner.beta: 0.1 in the run, 0.2 now" in msg
+    assert "fingerprint" not in msg
+    assert _snapshot(run) == before  # config.json included
+
+
+def test_resume_may_extend_the_budget(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    train(TINY, run)
+    s = train(_with(TINY, episodes=5, resume=str(run)), run)
+    assert s["train_episodes"] == 5
+    assert json.loads((run / "config.json").read_text())["train"]["episodes"] == 5
+
+
+# ------------------------------------------------------------------ item 2: no silent overwrite
+def test_existing_run_refused_unless_overwrite(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    cfg = {**TINY, "tensorboard": True}
+    train(cfg, run)
+    before = _snapshot(run)
+    with pytest.raises(RunError, match=r"already holds a run.*train\.resume=.*train\.overwrite"):
+        train(cfg, run)
+    assert _snapshot(run) == before
+    (run / "notes.txt").write_text("mine")
+    train(_with(cfg, overwrite=True), run)
+    assert len(list(run.glob("events.out.tfevents.*"))) == 1  # old events removed, not stacked
+    assert (run / "notes.txt").read_text() == "mine"  # only the run's own files go
+
+
+# ------------------------------------------------------------------ item 4: names
+@pytest.mark.parametrize(
+    "text, name",
+    [
+        ("env-large+seed-1", "env-large+seed-1"),
+        ("env=large,seed=1", "env-large-seed-1"),
+        ("learner.hidden-[64,64]", "learner.hidden-64-64"),
+        ("hydra/launcher-joblib", "hydra_launcher-joblib"),
+        ("x-'a b'", "x-ab"),
+    ],
+)
+def test_safe_names(text: str, name: str) -> None:
+    assert safe_name(text) == name
+    assert re.fullmatch(r"[A-Za-z0-9._+@-]+", safe_name(text))
+
+
+# ------------------------------------------------------------------ item 6: signals
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig) -> None:
+    full = train(_with(TINY, episodes=4), tmp_path / "full")
+    real = X.run_episode
+    calls = {"n": 0}
+
+    def episode(*args, **kwargs):
+        res = real(*args, **kwargs)
+        if kwargs.get("learn"):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                os.kill(os.getpid(), sig)  # arrives mid-run, like Ctrl-C or Slurm's SIGTERM
+        return res
+
+    monkeypatch.setattr(X, "run_episode", episode)
+    cut = tmp_path / "cut"
+    with pytest.raises(Interrupted) as info:
+        train(_with(TINY, episodes=4, checkpoint_every=0), cut)
+    assert info.value.exit_code == 128 + sig and info.value.episode == 2
+    assert load_checkpoint(cut / "checkpoint.pt")[1]["state"]["episode"] == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    monkeypatch.setattr(X, "run_episode", real)
+    resumed = train(_with(TINY, episodes=4, checkpoint_every=0, resume=str(cut)), cut)
+    for key in ("eval_ee", "eval_history", "train_slots", "table_sizes"):
+        assert resumed[key] == full[key], key
+
+
+# ------------------------------------------------------------------ item 7: one clear line
+def test_full_disk_keeps_the_last_checkpoint(tmp_path: Path, monkeypatch) -> None:
+    real = X.ckpt.save_checkpoint
+    calls = {"n": 0}
+
+    def save(path, payload, *, meta):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path) + ".tmp")
+        real(path, payload, meta=meta)
+
+    monkeypatch.setattr(X.ckpt, "save_checkpoint", save)
+    run = tmp_path / "run"
+    with pytest.raises(RunError) as info:
+        train(_with(TINY, episodes=4, checkpoint_every=2), run)
+    msg = str(info.value)
+    assert "no space left on device" in msg and "episode 2" in msg and "train.resume=" in msg
+    assert "\n" not in msg
+    assert load_checkpoint(run / "checkpoint.pt")[1]["state"]["episode"] == 2
+
+
+def test_read_only_directory_is_one_line(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(X.os, "access", lambda path, mode: False)  # root ignores chmod
+    with pytest.raises(RunError, match=r"cannot write to .*read-only"):
+        train(TINY, tmp_path / "ro" / "run")
+    assert not (tmp_path / "ro").exists()
+
+
+def test_cuda_without_cuda_is_one_line(tmp_path: Path) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ConfigError, match=r"device='cuda': CUDA is not available.*device=cpu"):
+        train({**TINY, "device": "cuda"}, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "cfg, hint",
+    [
+        ({"env": {"k": 5}}, "env.k (did you mean env.K?)"),
+        ({"train": {"episode": 5}}, "train.episode (did you mean train.episodes?)"),
+        (
+            {"learner": {"kind": "dqn", "hiden": [8]}},
+            "learner.hiden (did you mean learner.hidden?)",
+        ),
+    ],
+)
+def test_unknown_key_suggests_the_closest(cfg: dict, hint: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(hint)):
+        complete(cfg)
+
+
+# ------------------------------------------------------------------ item 9: evaluation
+def test_evaluate_on_other_scenario_and_seeds_never_overwrites(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    greedy = {"name": "greedy", "er": "threshold", "ap": "popularity", "lt": "greedy", "dc": "stay",
+              "ft": "greedy", "td": "greedy"}  # fmt: skip
+    s = train({**TINY, "algo": greedy}, run)
+    own = evaluate_run(run)
+    assert own["eval_ee"] == pytest.approx(s["eval_ee"])  # the run's own seeds
+    other = evaluate_run(run, 2, first=7, env={"K": 90, "v": 20.0})
+    again = evaluate_run(run, 2, first=7)
+    names = sorted(p.name for p in run.glob("eval_*.json"))
+    assert names == [
+        "eval_env.K-90+env.v-20.0+episodes-2+first-7.json",
+        "eval_episodes-2+first-7.json",
+        "eval_episodes-2.json",
+    ]
+    assert other["eval_ee"] != again["eval_ee"] != own["eval_ee"]
+    assert json.loads((run / "eval_episodes-2.json").read_text())["eval_ee"] == own["eval_ee"]
+    with pytest.raises(ConfigError, match=r"episodes=0: must be an integer >= 1"):
+        evaluate_run(run, 0)
+    with pytest.raises(ConfigError, match=r"env.N=1"):
+        evaluate_run(run, 1, env={"N": 1})
+
+
+# ------------------------------------------------------------------ item 11: one interval
+def test_summary_interval_is_student_t(tmp_path: Path) -> None:
+    v = [1.0, 2.0, 4.0, 8.0, 9.0]
+    assert ci95(v) == pytest.approx(2.776 * np.std(v, ddof=1) / math.sqrt(5), rel=1e-3)
+    assert ci95(v) == mean_ci(v).ci95 and ci95([3.0]) == 0.0
+    s = train(_with({**TINY, "eval": {"episodes": 5, "every": 3}}, episodes=1), tmp_path / "r")
+    assert s["eval_ee_ci95"] == pytest.approx(mean_ci(s["eval_ee"]).ci95)
+
+
+# ------------------------------------------------------------------ item 12: partial configs
+def test_partial_mapping_and_dataclass_configs(tmp_path: Path) -> None:
+    c = complete({"env": {"K": 70}})
+    assert c["env"]["K"] == 70 and c["env"]["M"] == 3 and c["learner"]["kind"] == "tabular"
+    assert c["env"]["T"] == c["train"]["slots"] == 100 and c["eval"]["episodes"] == 5
+    assert complete({"learner": {"kind": "dqn"}})["learner"]["hidden"] == [256, 256]
+    cfg = Config(
+        env=Scenario(**TINY_ENV, T=5),
+        train=TrainConfig(episodes=1, slots=5),
+        progress="off",
+        tensorboard=False,
+    )
+    cfg.learner = {"kind": "tabular"}
+    s = train(cfg, tmp_path / "dc")
+    assert s["train_slots"] == 5
+    s = train({"env": TINY_ENV, "train": {"episodes": 1, "slots": 5}}, tmp_path / "map")
+    assert s["train_episodes"] == 1 and s["config"]["eval"]["episodes"] == 5
+
+
+def test_readme_python_example_runs(tmp_path: Path, monkeypatch) -> None:
+    text = (REPO / "README.md").read_text()
+    block = re.search(r"## Python API\n+```python\n(.*?)```", text, re.S)
+    assert block, "README has a Python API example"
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block.group(1), "README.md", "exec"), {})
