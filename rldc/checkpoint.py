@@ -2,7 +2,9 @@
 
 A checkpoint file is ``torch.save({"format_version", "meta", "payload"})``. The payload may hold
 numpy arrays, dicts of ``bytes -> ndarray`` (tabular Q tables), torch state dicts and RNG
-states. Loading uses ``torch.load(weights_only=False)``, i.e. full unpickling: checkpoints are
+states. Numeric numpy arrays of 4 KiB or more are stored zlib-compressed, column-major (exact:
+the same dtype, shape and bytes come back); a tabular checkpoint at the paper scale shrinks about
+10x. Loading uses ``torch.load(weights_only=False)``, i.e. full unpickling: checkpoints are
 trusted files written by this code; never load one from an untrusted source.
 """
 
@@ -13,6 +15,7 @@ import hashlib
 import json
 import math
 import os
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -32,8 +35,48 @@ __all__ = [
     "torch_rng_state",
 ]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: large numpy arrays zlib-compressed; version 1 files are still read
+_READABLE = (1, 2)
 _KEYS = ("format_version", "meta", "payload")
+_PACKED = "__rldc_zlib_ndarray__"
+_PACK_MIN_BYTES = 4096
+
+
+def _pack(obj: Any) -> Any:
+    """Replace numeric ndarrays of >= 4 KiB by compressed records (lists, tuples, dicts walked)."""
+    if isinstance(obj, np.ndarray):
+        if obj.nbytes >= _PACK_MIN_BYTES and obj.dtype.kind in "biufc?" and not obj.dtype.fields:
+            # Column-major bytes compress far better for tables of small integer codes (state
+            # keys); the compressed bytes travel as a uint8 tensor (torch.save stores tensors raw,
+            # while pickled bytes are inflated by the latin-1 encoding of pickle protocol 2).
+            order = "F" if obj.ndim == 2 else "C"
+            data = zlib.compress(obj.tobytes(order=order), 1)
+            blob = torch.frombuffer(bytearray(data), dtype=torch.uint8)
+            return {_PACKED: 1, "dtype": obj.dtype.str, "shape": obj.shape, "order": order,
+                    "data": blob}  # fmt: skip
+        return obj
+    if isinstance(obj, dict):
+        return {k: _pack(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_pack(v) for v in obj]
+    if isinstance(obj, tuple) and not hasattr(obj, "_fields"):
+        return tuple(_pack(v) for v in obj)
+    return obj
+
+
+def _unpack(obj: Any) -> Any:
+    """Inverse of :func:`_pack`."""
+    if isinstance(obj, dict):
+        if obj.get(_PACKED) == 1 and set(obj) == {_PACKED, "dtype", "shape", "order", "data"}:
+            raw = zlib.decompress(obj["data"].numpy().tobytes())
+            flat = np.frombuffer(raw, dtype=np.dtype(obj["dtype"]))
+            return np.ascontiguousarray(flat.reshape(obj["shape"], order=obj["order"]))
+        return {k: _unpack(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_unpack(v) for v in obj]
+    if isinstance(obj, tuple) and not hasattr(obj, "_fields"):
+        return tuple(_unpack(v) for v in obj)
+    return obj
 
 
 class CheckpointError(ValueError):
@@ -73,7 +116,7 @@ def save_checkpoint(
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    obj = {"format_version": FORMAT_VERSION, "meta": dict(meta), "payload": dict(payload)}
+    obj = {"format_version": FORMAT_VERSION, "meta": dict(meta), "payload": _pack(dict(payload))}
     try:
         with open(tmp, "wb") as f:
             torch.save(obj, f)
@@ -136,7 +179,7 @@ def load_checkpoint(
             f"found {found}"
         )
     version = obj["format_version"]
-    if version != FORMAT_VERSION:
+    if version not in _READABLE:
         raise CheckpointError(
             f"checkpoint {path} has format version {version!r}, this code reads version "
             f"{FORMAT_VERSION}"
@@ -144,6 +187,10 @@ def load_checkpoint(
     meta, payload = obj["meta"], obj["payload"]
     if not isinstance(meta, dict) or not isinstance(payload, dict):
         raise CheckpointError(f"checkpoint {path} is corrupt: meta and payload must be dicts")
+    try:
+        payload = _unpack(payload)
+    except (zlib.error, ValueError, TypeError) as exc:
+        raise CheckpointError(f"checkpoint {path} is corrupt: {exc}") from exc
     if expect_meta:
         problems = []
         for key, expected in expect_meta.items():

@@ -195,3 +195,20 @@ def test_config_fingerprint_omegaconf() -> None:
     assert config_fingerprint(cfg, ["train.episodes"]) == config_fingerprint(
         {"env": {"n_uav": 4}, "train": {"steps": 4}}
     )
+
+
+def test_large_arrays_compressed_exactly(tmp_path: Path) -> None:
+    """Tabular Q tables (mostly zeros) are stored compressed and come back bit for bit."""
+    rng = np.random.default_rng(0)
+    q = np.zeros((20_000, 8))
+    q[rng.integers(0, 20_000, 2_000), rng.integers(0, 8, 2_000)] = rng.normal(size=2_000)
+    keys = rng.integers(0, 4, (20_000, 30), dtype=np.uint8)
+    payload = {"tables": [{"keys": keys, "q": q}], "t": (np.arange(3), q[:1])}
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, payload, meta=META)
+    assert path.stat().st_size < (q.nbytes + keys.nbytes) / 5
+    _, back = load_checkpoint(path)
+    t = back["tables"][0]
+    assert t["q"].dtype == q.dtype and t["q"].shape == q.shape and t["q"].tobytes() == q.tobytes()
+    np.testing.assert_array_equal(t["keys"], keys)
+    assert isinstance(back["t"], tuple) and back["t"][0].tolist() == [0, 1, 2]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -144,8 +145,12 @@ def test_rldc_eval_cli(tmp_path: Path) -> None:
 def test_wheel_ships_the_configs(tmp_path: Path) -> None:
     """The built wheel holds every config file (CI also installs it and trains from /tmp)."""
     pytest.importorskip("setuptools")
+    src = tmp_path / "src"  # build from a copy: an in-tree build leaves build/ and *.egg-info
+    shutil.copytree(REPO / "rldc", src / "rldc", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(REPO / name, src / name)
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                        "-q", "-w", str(tmp_path), str(REPO)], capture_output=True, text=True,
+                        "-q", "-w", str(tmp_path), str(src)], capture_output=True, text=True,
                        timeout=300)  # fmt: skip
     if r.returncode != 0 and "No module named pip" in r.stderr:
         pytest.skip("pip is not available")
@@ -153,4 +158,5 @@ def test_wheel_ships_the_configs(tmp_path: Path) -> None:
     (wheel,) = tmp_path.glob("rldc-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     wanted = {str(p.relative_to(REPO)) for p in (REPO / "rldc" / "conf").rglob("*.yaml")}
+    wanted |= {"rldc/py.typed"}
     assert wanted and wanted <= names, sorted(wanted - names)

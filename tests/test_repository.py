@@ -1,0 +1,66 @@
+"""The repository a new user clones: license, citation, changelog, contributing guide, and docs
+that point only inside the repository."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+
+import yaml
+
+from .conftest import REPO
+
+CHECKS = (
+    'python3.11 -m venv .venv && . .venv/bin/activate && pip install -c constraints.txt -e ".[dev]"'
+    " && ruff check . && ruff format --check . && pytest"
+)
+
+
+def test_license_is_the_mit_license_pyproject_declares() -> None:
+    meta = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert meta["license"] == {"text": "MIT"}
+    text = (REPO / "LICENSE").read_text()
+    assert text.startswith("MIT License") and "WITHOUT WARRANTY OF ANY KIND" in text
+
+
+def test_citation_cites_the_software_and_the_paper() -> None:
+    cff = yaml.safe_load((REPO / "CITATION.cff").read_text())
+    meta = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert cff["cff-version"] == "1.2.0" and cff["type"] == "software"
+    assert cff["version"] == meta["version"] and cff["license"] == "MIT" and cff["authors"]
+    (paper,) = cff["references"]
+    assert paper["title"] == (
+        "Energy-Efficient UAV Swarm Assisted MEC with Dynamic Clustering and Scheduling"
+    )
+    assert paper["year"] == 2024 and "WCNC" in paper["conference"]["name"]
+
+
+def test_changelog_and_contributing() -> None:
+    assert "## [Unreleased]" in (REPO / "CHANGELOG.md").read_text()
+    text = (REPO / "CONTRIBUTING.md").read_text()
+    for heading in ("## Add a learner", "## Add a scenario parameter",
+                    "## Add an experiment preset", "## Set up and run the checks"):  # fmt: skip
+        assert heading in text, heading
+    assert CHECKS in text
+
+
+def test_readme_and_contributing_run_exactly_what_ci_runs() -> None:
+    ci = (REPO / ".ci" / "run").read_text()
+    assert CHECKS in ci
+    assert CHECKS in (REPO / "README.md").read_text()
+
+
+def test_nothing_points_outside_the_repository() -> None:
+    outside = re.compile(r"shared/|model-spec|\]\(\.\./|`\.\./|\s\.\./")
+    pages = [REPO / "README.md", REPO / "CONTRIBUTING.md", *sorted((REPO / "docs").glob("*.md"))]
+    bad = [
+        f"{p.relative_to(REPO)}:{i}: {line.strip()}"
+        for p in pages
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if outside.search(line)
+    ]
+    assert not bad, "\n".join(bad)
+    for p in pages:  # relative links resolve inside the repository
+        for target in re.findall(r"\]\(([^)#:]+)\)", p.read_text()):
+            assert (p.parent / target).resolve().is_relative_to(REPO), (p, target)
+            assert (p.parent / target).exists(), (p, target)
