@@ -116,11 +116,12 @@ def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig
 
     monkeypatch.setattr(X, "run_episode", episode)
     cut = tmp_path / "cut"
+    handlers = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
     with pytest.raises(Interrupted) as info:
         train(_with(TINY, episodes=4, checkpoint_every=0), cut)
     assert info.value.exit_code == 128 + sig and info.value.episode == 2
     assert load_checkpoint(cut / "checkpoint.pt")[1]["state"]["episode"] == 2
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
     monkeypatch.setattr(X, "run_episode", real)
     resumed = train(_with(TINY, episodes=4, checkpoint_every=0, resume=str(cut)), cut)
     for key in ("eval_ee", "eval_history", "train_slots", "table_sizes"):
