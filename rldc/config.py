@@ -73,6 +73,7 @@ class DQNLearnerConfig(LearnerConfig):
     grad_clip: float = 10.0
     huber_delta: float = 1.0
     double: bool = True
+    dueling: bool = False  # value + advantage streams
     reward_scale: float = 1.0
     storage: str = "memory"
     view: int = 2  # egocentric map radius, in the decision's own cells (features.py)

@@ -67,6 +67,7 @@ def dqn_config(cfg: dict[str, Any]) -> DQNConfig:
         grad_clip=float(c["grad_clip"]),
         huber_delta=float(c["huber_delta"]),
         double=bool(c["double"]),
+        dueling=bool(c["dueling"]),
         reward_scale=float(c["reward_scale"]),
         replay="torchrl" if storage == "memmap" else "ring",
         storage=storage,

@@ -95,6 +95,8 @@ class DQNConfig:
     """Huber loss threshold (``F.huber_loss(delta=...)``)."""
     double: bool = True
     """Double DQN: next action from the online net, its value from the target net."""
+    dueling: bool = False
+    """Dueling network (value and advantage streams over a shared trunk)."""
     eps_start: float = 1.0
     """Exploration rate at step 0."""
     eps_end: float = 0.05
@@ -137,6 +139,8 @@ class DQNConfig:
         _check_real("huber_delta", self.huber_delta, "> 0", lambda v: v > 0)
         if not isinstance(self.double, bool):
             _bad("double", self.double, "a bool")
+        if not isinstance(self.dueling, bool):
+            _bad("dueling", self.dueling, "a bool")
         _check_real("eps_start", self.eps_start, "[0, 1]", lambda v: 0 <= v <= 1)
         _check_real("eps_end", self.eps_end, "[0, 1]", lambda v: 0 <= v <= 1)
         _check_int("eps_decay_steps", self.eps_decay_steps, 0)
@@ -166,6 +170,26 @@ def _check_real(name: str, v: object, allowed: str, ok: Any, allow_inf: bool = F
     real = isinstance(v, (int, float)) and not isinstance(v, bool)
     if not real or math.isnan(v) or (math.isinf(v) and not allow_inf) or not ok(v):
         _bad(name, v, allowed)
+
+
+class _Dueling(nn.Module):
+    """Dueling Q-network: Q(s, a) = V(s) + A(s, a) - mean_a A(s, a) over a shared MLP trunk."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        self.trunk = nn.Sequential(*layers)
+        self.value = nn.Linear(width, 1)
+        self.adv = nn.Linear(width, n_actions)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = self.trunk(x)
+        a = self.adv(z)
+        return self.value(z) + a - a.mean(dim=-1, keepdim=True)
 
 
 def _mlp(obs_dim: int, n_actions: int, hidden: tuple[int, ...]) -> nn.Sequential:
@@ -382,7 +406,10 @@ class DQNHead:
         self.seed = seed
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            net = _mlp(obs_dim, n_actions, self.cfg.hidden)
+            if self.cfg.dueling:
+                net = _Dueling(obs_dim, n_actions, self.cfg.hidden)
+            else:
+                net = _mlp(obs_dim, n_actions, self.cfg.hidden)
         self.net = net.to(self.device)
         self.target = copy.deepcopy(self.net).requires_grad_(False)
         self.optim = torch.optim.Adam(self.net.parameters(), lr=self.cfg.lr)

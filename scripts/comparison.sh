@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Regenerate the tables and learning curves of docs/comparison.md (issue 9): paper scale (5 seeds
+# for the best deep RLDC, 3 for the other learners), large and xlarge. About 75 minutes of wall
+# time on 2 cores; each stage skips finished jobs when re-run (sweep re-run). Usage:
+#   bash scripts/comparison.sh [paper|large|xlarge|tables]   (default: all, in that order)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+EVAL="eval.episodes=10 hydra/launcher=joblib hydra.launcher.n_jobs=2 progress=off"
+# The best deep RLDC configuration found (docs/deep.md): aligned rewards, heuristic-guided
+# exploration, dueling double DQN, discount 0.5.
+BEST="learner=dqn rewards=aligned learner.guide=1.0 learner.epsilon_start=0.3 learner.sigma=0.5 learner.dueling=true learner.checkpoint_replay=false"
+stage=${1:-all}
+if [[ $stage == all || $stage == paper ]]; then
+  rldc-train -m algo=greedy seed=0 train.episodes=1 $EVAL name=cmp_paper_greedy
+  rldc-train -m $BEST seed=0,1,2,3,4 train.batch_envs=16 train.episodes=100 eval.every=10 $EVAL name=cmp_paper_best
+  rldc-train -m ${BEST/rewards=aligned/rewards=paper} seed=0,1,2 train.batch_envs=16 train.episodes=100 eval.every=10 $EVAL name=cmp_paper_dqn_paper
+  rldc-train -m learner=tabular learner.state=printed,local seed=0,1,2 train.episodes=300 eval.every=30 $EVAL name=cmp_paper_tabular
+fi
+if [[ $stage == all || $stage == large ]]; then
+  rldc-train -m env=large algo=greedy seed=0 train.slots=50 train.episodes=1 $EVAL name=cmp_large_greedy
+  rldc-train -m env=large $BEST seed=0,1,2 train.slots=50 train.batch_envs=8 train.episodes=40 eval.every=5 $EVAL name=cmp_large_best
+fi
+if [[ $stage == all || $stage == xlarge ]]; then
+  rldc-train -m env=xlarge algo=greedy seed=0 train.slots=50 train.episodes=1 eval.episodes=3 hydra/launcher=joblib progress=off name=cmp_xlarge_greedy
+  rldc-train -m env=xlarge $BEST seed=0 train.slots=50 train.batch_envs=4 train.episodes=10 eval.every=5 eval.episodes=3 hydra/launcher=joblib progress=off name=cmp_xlarge_best
+fi
+if [[ $stage == all || $stage == tables ]]; then
+  S=runs/sweeps
+  python scripts/learning_curves.py --out docs/figures/learning_paper --title "paper scale (M=3, N=9, K=500)" \
+    --series "deep RLDC best (aligned)=$S/cmp_paper_best/*" \
+    --series "deep RLDC, rewards=paper=$S/cmp_paper_dqn_paper/*" \
+    --series "tabular, printed states=$S/cmp_paper_tabular/*state-printed*" \
+    --series "tabular, local states=$S/cmp_paper_tabular/*state-local*" \
+    --line "greedy=$S/cmp_paper_greedy/*"
+  python scripts/learning_curves.py --out docs/figures/learning_large --title "env=large (M=10, N=90, K=10,000)" \
+    --series "deep RLDC best (aligned)=$S/cmp_large_best/*" --line "greedy=$S/cmp_large_greedy/*"
+  python scripts/learning_curves.py --out docs/figures/learning_xlarge --title "env=xlarge" \
+    --series "deep RLDC best (aligned)=$S/cmp_xlarge_best/*" --line "greedy=$S/cmp_xlarge_greedy/*"
+fi
