@@ -180,6 +180,21 @@ def test_default_config_is_the_paper_and_tabular_rldc(make_cfg) -> None:
     assert c["learner"]["beta"] == 0.1 and c["learner"]["sigma"] == 0.9
 
 
+def test_reward_groups_compose(make_cfg) -> None:
+    from rldc.rewards import GROUPS
+
+    for group in ("paper", "aligned", "team"):
+        c = validate(make_cfg(f"rewards={group}"))
+        assert {d: c["rewards"][d] for d in GROUPS[group]} == GROUPS[group]
+    c = validate(make_cfg("rewards=aligned", "rewards.td=swarm"))
+    assert c["rewards"]["td"] == "swarm" and c["rewards"]["er"] == "swarm"
+
+
+def test_bad_dqn_values_refused_with_the_key(make_cfg) -> None:
+    with pytest.raises(ConfigError, match=r"learner\.replay_ratio=0\.0"):
+        validate(make_cfg("learner=dqn", "learner.replay_ratio=0.0"))
+
+
 @pytest.mark.parametrize(
     "override, match",
     [
@@ -194,6 +209,10 @@ def test_default_config_is_the_paper_and_tabular_rldc(make_cfg) -> None:
         ("eval.every=0", r"eval\.every=0"),
         ("algo.dc=teleport", r"algo\.dc='teleport'"),
         ("rewards.ap=weekly", r"rewards\.ap"),
+        ("rewards.td=never", r"rewards\.td='never'"),
+        ("rewards.er=team_spirit", r"rewards\.er='team_spirit'"),
+        ("learner.epsilon_decay=1.5", r"learner\.epsilon_decay=1\.5"),
+        ("learner.guide=-0.1", r"learner\.guide=-0\.1"),
         ("env.T=7", r"env\.T=7"),
     ],
 )
