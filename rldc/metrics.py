@@ -14,27 +14,25 @@ DROPS = ("drop_unserved", "drop_lost", "drop_no_app", "drop_leader_no_app")
 
 def record_scalars(rec: dict[str, np.ndarray], kappa: float) -> dict[str, float]:
     """Per-slot scalars of one record (means over the batch). Units: J, tasks (bits / kappa),
-    counts, rates in [0, 1]."""
-    out: dict[str, float] = {}
-    for k in ENERGY_TERMS:
-        out[f"record/{k}_J"] = float(rec[k].sum(axis=1).mean())
-    out["record/energy_J"] = float(rec["energy"].mean())
-    requests = (rec["requests"] >= 0).sum(axis=1)
-    captured = ((rec["requests"] >= 0) & (rec["served_by"] >= 0)).sum(axis=1)
-    out["record/requests"] = float(requests.mean())
-    out["record/captured"] = float(captured.mean())
-    out["record/computed_tasks"] = float(rec["tasks"].mean() / kappa)
+    counts, rates in [0, 1]. (One reduction per field: this runs every slot.)"""
+    B = rec["ee"].shape[0]
+    inv = 1.0 / B
+    out: dict[str, float] = {f"record/{k}_J": float(rec[k].sum()) * inv for k in ENERGY_TERMS}
+    out["record/energy_J"] = float(rec["energy"].sum()) * inv
+    asked = rec["requests"] >= 0
+    out["record/requests"] = np.count_nonzero(asked) * inv
+    out["record/captured"] = np.count_nonzero(asked & (rec["served_by"] >= 0)) * inv
+    out["record/computed_tasks"] = float(rec["tasks"].sum()) * inv / kappa
     for k in DROPS:
-        out[f"record/{k}"] = float(rec[k].mean())
-    out["record/overflow_tasks"] = float(
-        (rec["overflow_L"].sum(axis=1) + rec["overflow_F"].sum(axis=1)).mean() / kappa
-    )
-    out["record/return_rate"] = float(rec["eps"].mean())
-    out["record/forced_returns"] = float(rec["n_forced_returns"].mean())
-    out["record/delegation_rate"] = float((rec["bits_to_L"] > 0).mean())
-    out["record/dc_switch_rate"] = float(rec["dc_switch"].mean())
-    out["record/refused"] = float(rec["refused"].mean())
-    out["record/conflicts"] = float(rec["conflicts"].mean())
+        out[f"record/{k}"] = float(rec[k].sum()) * inv
+    over = float(rec["overflow_L"].sum()) + float(rec["overflow_F"].sum())
+    out["record/overflow_tasks"] = over * inv / kappa
+    out["record/return_rate"] = np.count_nonzero(rec["eps"]) / rec["eps"].size
+    out["record/forced_returns"] = float(rec["n_forced_returns"].sum()) * inv
+    out["record/delegation_rate"] = np.count_nonzero(rec["bits_to_L"]) / rec["bits_to_L"].size
+    out["record/dc_switch_rate"] = np.count_nonzero(rec["dc_switch"]) / rec["dc_switch"].size
+    out["record/refused"] = float(rec["refused"].sum()) * inv
+    out["record/conflicts"] = float(rec["conflicts"].sum()) * inv
     return out
 
 

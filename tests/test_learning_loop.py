@@ -361,3 +361,37 @@ def test_record_and_unseen_logging(make_cfg, tmp_path: Path) -> None:
     assert all(0.0 <= v <= 1.0 for _, v in csv["record/return_rate"])
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(summary["eval_wall_s"]) == len(summary["eval_history"]) == 3
+
+
+def test_record_scalars_recomputed_per_environment() -> None:
+    from rldc.algos.rules import random_actions
+    from rldc.metrics import RecordMeans, record_scalars
+
+    sim = Simulator(Scenario(M=2, N=4, K=200, W=900.0), batch_size=3, seed=4)
+    sim.reset(seed=4)
+    rng = np.random.default_rng(4)
+    means = RecordMeans(sim.sc.kappa)
+    recs = [sim.step(random_actions(sim, rng, p_return=0.3)) for _ in range(4)]
+    for rec in recs:
+        means.add(rec)
+    got = record_scalars(recs[-1], sim.sc.kappa)
+    rec = recs[-1]
+    per_env = [
+        {
+            "record/requests": sum(1 for x in rec["requests"][b] if x >= 0),
+            "record/captured": sum(
+                1 for x, s in zip(rec["requests"][b], rec["served_by"][b]) if x >= 0 and s >= 0
+            ),
+            "record/e_pro_F_J": sum(rec["e_pro_F"][b]),
+            "record/e_ret_L_J": sum(rec["e_ret_L"][b]),
+            "record/return_rate": sum(rec["eps"][b]) / sim.M,
+            "record/computed_tasks": rec["tasks"][b] / sim.sc.kappa,
+        }
+        for b in range(3)
+    ]
+    for key in per_env[0]:
+        assert got[key] == pytest.approx(np.mean([e[key] for e in per_env]), rel=1e-12), key
+    ep = means.means(serving_uavs=sim.N)
+    assert ep["record/captured_per_server"] == pytest.approx(ep["record/captured"] / sim.N)
+    cap = ep["record/captured"]
+    assert ep["record/share_computed"] == pytest.approx(ep["record/computed_tasks"] / cap)
