@@ -297,7 +297,7 @@ def run_episode(
         "ee_sum": float(ee.sum(axis=0).mean()),  # Algorithm 1's per-episode sum
     }
     out["rewards"] = {k: sums[k] / counts[k] for k in sums}
-    serving = sim.N + (sim.M if sim.sc.no_swarm else 0)
+    serving = sim.sc.n_serving
     out["record"] = rec_means.means(serving)
     return out
 

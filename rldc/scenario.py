@@ -13,6 +13,8 @@ from typing import Any
 
 FOLLOWER_MOTION = ("physical", "literal")
 LAYOUTS = ("uniform", "hotspot")
+NO_SWARM_MODES = ("followers_only", "every_uav", "swarm_geometry")
+TILES = ("origin", "centred")
 
 
 @dataclass
@@ -75,6 +77,10 @@ class Scenario:
     count_delegation_tx: bool = False  # add p_F T_dele to the system energy
     return_round_trip: bool = False  # charge the way back from the depot too
     no_swarm: bool = False  # baseline: no leader-follower structure (spec 9)
+    # --- readings (docs/model.md D15-D17)
+    no_swarm_mode: str = "followers_only"  # with no_swarm: "followers_only", "every_uav",
+    # "swarm_geometry" (D15; ignored without no_swarm)
+    tile: str = "origin"  # "origin" or "centred": where the UAVs' lattice lies in the region (D16)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -86,6 +92,41 @@ class Scenario:
     def G(self) -> int:
         """Large grids per axis (they tile from the origin; a leftover strip holds none)."""
         return int(math.floor(self.W / self.l + 1e-9))
+
+    @property
+    def flat(self) -> bool:
+        """UAVs fly alone on the small-cell lattice: ``no_swarm`` in a mode other than
+        ``swarm_geometry`` (which keeps the swarms' geometry and only forbids delegation)."""
+        return self.no_swarm and self.no_swarm_mode != "swarm_geometry"
+
+    @property
+    def leaders_absent(self) -> bool:
+        """``no_swarm`` + ``followers_only``: leaders neither serve, move, return nor spend."""
+        return self.no_swarm and self.no_swarm_mode == "followers_only"
+
+    @property
+    def leaders_serve(self) -> bool:
+        """Leaders have an IoT uplink (``no_swarm`` + ``every_uav``; never in the paper)."""
+        return self.no_swarm and self.no_swarm_mode == "every_uav"
+
+    @property
+    def n_serving(self) -> int:
+        """UAVs that serve IoT devices: the followers, plus the leaders under ``every_uav``."""
+        return self.N + (self.M if self.leaders_serve else 0)
+
+    @property
+    def Gc(self) -> int:
+        """Small cells per region side (the no-swarm lattice; devices are mapped on it)."""
+        return int(math.floor(self.W / self.q + 1e-9))
+
+    @property
+    def lattice_origin(self) -> float:
+        """Where the UAVs' lattice starts on both axes (m): 0 with ``tile=origin``; with
+        ``tile=centred`` half the uncovered margin, W - G l (swarms) or W - Gc q (``flat``)."""
+        if self.tile == "origin":
+            return 0.0
+        covered = self.Gc * self.q if self.flat else self.G * self.l
+        return (self.W - covered) / 2.0
 
     @property
     def cells_per_swarm(self) -> int:
@@ -161,6 +202,12 @@ class Scenario:
             raise ValueError(f"zipf_s={self.zipf_s!r}: must be a finite number >= 0")
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout={self.layout!r}: must be one of {LAYOUTS}")
+        if self.no_swarm_mode not in NO_SWARM_MODES:
+            raise ValueError(
+                f"no_swarm_mode={self.no_swarm_mode!r}: must be one of {list(NO_SWARM_MODES)}"
+            )
+        if self.tile not in TILES:
+            raise ValueError(f"tile={self.tile!r}: must be one of {list(TILES)}")
         if self.follower_motion not in FOLLOWER_MOTION:
             raise ValueError(
                 f"follower_motion={self.follower_motion!r}: must be one of {FOLLOWER_MOTION}"
@@ -175,8 +222,8 @@ class Scenario:
             )
         if self.M > self.G**2:
             raise ValueError(f"M={self.M}: must be in [1, {self.G**2}] (the number of large grids)")
-        if self.no_swarm:
-            cells = int(math.floor(self.W / self.q + 1e-9)) ** 2
+        if self.flat:
+            cells = self.Gc**2
             if self.M + self.N > cells:
                 raise ValueError(f"N={self.N}: M + N must be <= {cells} small cells (no_swarm)")
         else:

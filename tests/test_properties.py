@@ -34,6 +34,9 @@ def scenarios(draw: st.DrawFn, no_swarm: bool = False) -> Scenario:
     else:
         M = draw(st.integers(1, min(3, G * G)))
         N = draw(st.integers(M, M * L * L))
+    # no_swarm + swarm_geometry flies the swarms; otherwise the no-swarm readings (D15).
+    mode = draw(st.sampled_from(["every_uav", "followers_only"]))
+    geometry = not no_swarm and draw(st.booleans())
     return Scenario(
         M=M,
         N=N,
@@ -51,7 +54,9 @@ def scenarios(draw: st.DrawFn, no_swarm: bool = False) -> Scenario:
         count_delegation_tx=draw(st.booleans()),
         return_round_trip=draw(st.booleans()),
         layout=draw(st.sampled_from(["uniform", "hotspot"])),
-        no_swarm=no_swarm,
+        no_swarm=no_swarm or geometry,
+        no_swarm_mode="swarm_geometry" if geometry else mode,
+        tile=draw(st.sampled_from(["origin", "centred"])),
         E_max=draw(st.sampled_from([60e3, 300e3])),
         E_unit=10e3,
         T=SLOTS,
@@ -110,13 +115,19 @@ def check_common(sim: Simulator, rec: dict, E_before: np.ndarray) -> None:
     pos = rec["device_pos"]
     servers = (
         np.concatenate([rec["leader_pos"], rec["follower_pos"]], axis=1)
-        if sc.no_swarm
+        if sc.flat
         else rec["follower_pos"]
     )
+    o = sc.lattice_origin
     for b in range(sim.B):
         for k in np.flatnonzero(srv[b] >= 0):
-            cell = np.floor(pos[b, k] / sc.q)
-            np.testing.assert_array_equal(cell, np.floor(servers[b, srv[b, k]] / sc.q))
+            cell = np.floor((pos[b, k] - o) / sc.q)
+            np.testing.assert_array_equal(cell, np.floor((servers[b, srv[b, k]] - o) / sc.q))
+    if sc.leaders_absent:  # D15 followers_only: leaders serve nobody and spend nothing
+        assert not ((srv >= 0) & (srv < sc.M)).any()  # flat: leader rows 0..M-1 serve nobody
+        for key in ("e_comp_L", "e_pro_L", "e_ret_L", "dist_L", "t_hov_L"):
+            assert (rec[key] == 0).all(), key
+        assert not rec["eps"].any()
 
 
 def check_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> None:
@@ -135,7 +146,10 @@ def check_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> None:
         assert ((off1 >= 0) & (off1 < L)).all()
         np.testing.assert_array_equal(cells // L, lc1[lo1])
         assert (lc1 >= 0).all() and (lc1 < G).all()
-        np.testing.assert_allclose(rec["follower_pos"][b], (cells + 0.5) * sc.q)
+        xy = sc.lattice_origin + (cells + 0.5) * sc.q
+        np.testing.assert_allclose(rec["follower_pos"][b], xy)
+        if sc.no_swarm:  # swarm_geometry (D15): nobody switches or delegates
+            assert not rec["dc_switch"][b].any() and not rec["phi"][b].any()
         # (13) a hovering leader moves exactly one large grid unless its move is illegal or a
         # lower-index legal mover claims the same grid.
         eps = rec["eps"][b]
@@ -199,12 +213,16 @@ def check_no_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> Non
     for b in range(sim.B):
         before = np.concatenate([pre["leader_cell"][b], pre["follower_off"][b]])
         after = np.concatenate([sim.leader_cell[b], sim.follower_off[b]])
-        assert len({tuple(c) for c in after}) == sc.M + sc.N  # one UAV per small cell
+        first = sc.M if sc.leaders_absent else 0  # absent leaders occupy no cell (D15)
+        assert len({tuple(c) for c in after[first:]}) == sc.M + sc.N - first  # one UAV a cell
         assert ((after >= 0) & (after < Gc)).all()
         steps = np.abs(after - before).sum(axis=1)
         assert (steps <= 1).all()
         assert (steps[: sc.M][rec["eps"][b]] == 0).all()
-        legal = legal_moves(before, {tuple(c) for c in before}, Gc)
+        if sc.leaders_absent:
+            assert (steps[: sc.M] == 0).all()
+        legal = legal_moves(before, {tuple(c) for c in before[first:]}, Gc)
+        legal[:first] = False
         moves = np.concatenate([acts["lt"][b], acts["ft"][b]])
         movers = [
             u
@@ -230,7 +248,7 @@ def run_episode(sc: Scenario, seed: int, B: int) -> None:
         acts = random_actions(sim, rng)
         rec = sim.step(acts)
         check_common(sim, rec, E_before)
-        if sc.no_swarm:
+        if sc.flat:
             check_no_swarm_slot(sim, pre, acts, rec)
         else:
             check_swarm_slot(sim, pre, acts, rec)

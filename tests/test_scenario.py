@@ -101,6 +101,13 @@ REFUSALS = [
     (dict(E_max=0.0), r"E_max=0\.0"),
     # no_swarm: M + N UAVs must fit the small cells (25 x 25 = 625)
     (dict(no_swarm=True, M=3, N=623), r"N=623: M \+ N must be <= 625"),
+    # readings (D15, D16); swarm_geometry keeps the swarms' constraints
+    (
+        dict(no_swarm_mode="all"),
+        r"no_swarm_mode='all': must be one of \['followers_only', 'every_uav', 'swarm_geometry'\]",
+    ),
+    (dict(tile="corner"), r"tile='corner': must be one of \['origin', 'centred'\]"),
+    (dict(no_swarm=True, no_swarm_mode="swarm_geometry", M=3, N=2), r"N=2: must be >= M=3"),
 ]
 
 
@@ -127,6 +134,26 @@ def test_accepts_edges():
     Scenario(M=64, N=64)  # every large grid has a leader
     Scenario(no_swarm=True, M=3, N=622)
     Scenario(no_swarm=True, M=3, N=1)  # no_swarm needs no follower per leader
+    Scenario(no_swarm=True, no_swarm_mode="every_uav", M=3, N=622)
+
+
+def test_reading_properties():
+    """D15/D16: which UAVs serve, which lattice, where it starts (W = 2500 m, G l = 2400 m)."""
+    sc = Scenario()
+    assert (sc.no_swarm_mode, sc.tile, sc.flat, sc.n_serving) == (
+        "followers_only",
+        "origin",
+        False,
+        9,
+    )
+    assert Scenario(no_swarm=True).n_serving == 9 and Scenario(no_swarm=True).flat
+    assert Scenario(no_swarm=True, no_swarm_mode="every_uav").n_serving == 12
+    geo = Scenario(no_swarm=True, no_swarm_mode="swarm_geometry")
+    assert not geo.flat and geo.n_serving == 9 and not geo.leaders_absent
+    assert Scenario(no_swarm_mode="every_uav").n_serving == 9  # ignored without no_swarm
+    assert Scenario(tile="centred").lattice_origin == 50.0
+    assert Scenario(tile="centred", no_swarm=True).lattice_origin == 0.0  # 25 x 100 m = W
+    assert Scenario(tile="centred", no_swarm=True, W=2550.0).lattice_origin == 25.0
     Scenario(S_L=10, S_F=10)
     Scenario(W=300.0, M=1, N=1)  # exactly one large grid
 

@@ -989,10 +989,26 @@ def test_episode_length_and_popularity_shift():
         dict(p_request=0.95, K=4000, layout="hotspot"),
         dict(M=2, N=5, K=300, W=900.0, C=4, S_L=2, S_F=1, return_round_trip=True),
         dict(q=50.0, l_over_q=4, N=12, kappa=40e6),
-        dict(no_swarm=True),
-        dict(no_swarm=True, M=2, N=3, K=2000, W=1000.0, p_request=0.9),
+        dict(no_swarm=True, no_swarm_mode="every_uav"),
+        dict(no_swarm=True, no_swarm_mode="every_uav", M=2, N=3, K=2000, W=1000.0, p_request=0.9),
+        dict(no_swarm=True, K=2000, p_request=0.9),
+        dict(no_swarm=True, no_swarm_mode="swarm_geometry", K=2000, p_request=0.9),
+        dict(tile="centred", K=2000, W=2550.0),
+        dict(no_swarm=True, no_swarm_mode="every_uav", tile="centred", W=2550.0, K=2000),
     ],
-    ids=["paper", "literal+tx", "dense-hotspot", "small", "q50", "no_swarm", "no_swarm-dense"],
+    ids=[
+        "paper",
+        "literal+tx",
+        "dense-hotspot",
+        "small",
+        "q50",
+        "no_swarm",
+        "no_swarm-dense",
+        "followers_only",
+        "swarm_geometry",
+        "centred",
+        "every_uav-centred",
+    ],  # fmt: skip
 )
 def test_simulator_equals_loop_reference(kwargs):
     sc = Scenario(**kwargs)
@@ -1044,7 +1060,9 @@ def test_reference_matches_hand_sinr():
 
 # --------------------------------------------------------------------------- no_swarm
 def test_no_swarm_basics():
-    sc = Scenario(no_swarm=True, W=1000.0, M=2, N=3, K=4, C=4, S_L=2, S_F=2)
+    sc = Scenario(
+        no_swarm=True, no_swarm_mode="every_uav", W=1000.0, M=2, N=3, K=4, C=4, S_L=2, S_F=2
+    )
     sim = Simulator(sc, batch_size=1, seed=0)
     # Hand state: leaders at small cells (2,2), (7,7); followers at (4,4), (5,5), (0,9).
     sim.leader_cell = np.array([[[2, 2], [7, 7]]])
@@ -1093,7 +1111,9 @@ def test_no_swarm_basics():
 
 
 def test_no_swarm_returning_leader_serves_nobody():
-    sc = Scenario(no_swarm=True, W=1000.0, M=1, N=1, K=1, C=4, S_L=2, S_F=2)
+    sc = Scenario(
+        no_swarm=True, no_swarm_mode="every_uav", W=1000.0, M=1, N=1, K=1, C=4, S_L=2, S_F=2
+    )
     sim = Simulator(sc, batch_size=1, seed=0)
     sim.leader_cell = np.array([[[2, 2]]])
     sim.follower_off = np.array([[[6, 6]]])
@@ -1104,6 +1124,148 @@ def test_no_swarm_returning_leader_serves_nobody():
     acts["er"][:] = 1
     rec = sim.step(acts, requests=np.array([[0]]))
     assert rec["served_by"][0, 0] == -1 and rec["drop_unserved"][0] == 1
+
+
+# ---------------------------------------------------- readings: no_swarm_mode (D15), tile (D16)
+def _flat_sim(mode: str) -> Simulator:
+    """1 leader at small cell (2,2), 1 follower at (3,2) holding {0}; d0 in (2,2), d1 in (8,8)."""
+    sc = Scenario(no_swarm=True, no_swarm_mode=mode, W=1000.0, M=1, N=1, K=2, C=4, S_L=2, S_F=2)
+    sim = Simulator(sc, batch_size=1, seed=0)
+    sim.leader_cell = np.array([[[2, 2]]])
+    sim.follower_off = np.array([[[3, 2]]])
+    sim.set_devices(np.array([[[250.0, 250.0], [850.0, 850.0]]]))
+    sim.omega_L = np.ones((1, 1, 4), dtype=bool)
+    sim.omega_F = np.array([[[True, False, False, False]]])
+    sim.refresh()
+    return sim
+
+
+def test_followers_only_leaders_are_absent():
+    """D15 followers_only: the leader serves nobody, never moves or returns, spends 0 J; its
+    cell is free, so the follower moves into it and serves d0 there."""
+    sim = _flat_sim("followers_only")
+    assert not sim.masks["mask_er"][..., 1].any()  # no return
+    assert sim.masks["mask_ft"][0, 0, MX]  # the leader's cell (2,2) is free
+    acts = {k: np.zeros((1, 1), np.int64) for k in ("er", "ap", "lt", "dc", "ft", "td")}
+    acts["er"][:] = 1  # refused
+    acts["lt"][:] = PX
+    acts["ft"][:] = MX  # (3,2) -> (2,2)
+    rec = sim.step(acts, requests=np.array([[0, 0]]))
+    assert rec["served_by"][0].tolist() == [1, -1]  # the follower (row M + 0) serves d0
+    assert not rec["eps"].any() and rec["refused"][0] == 1
+    for key in ("dist_L", "t_hov_L", "e_comp_L", "e_pro_L", "e_ret_L", "task_L"):
+        assert rec[key][0, 0] == 0.0, key
+    assert sim.leader_cell[0].tolist() == [[2, 2]] and rec["E_remain"][0, 0] == E_MAX
+    rate = rate_of(P_I * gain_ground(0.0) / NOISE)  # d0 sits at the cell's centre
+    task = min(10e6, F_F * (hover(100.0) - 10e6 / rate))
+    assert rec["task_F"][0, 0] == pytest.approx(task, rel=1e-12)
+    assert rec["energy"][0] == pytest.approx(e_pro(100.0) + e_comp(task), rel=1e-12)
+    assert rec["ee"][0] == pytest.approx(task / (e_pro(100.0) + e_comp(task)), rel=1e-12)
+    assert rec["drop_unserved"][0] == 1
+
+
+def test_every_uav_leader_serves_and_blocks():
+    """D15 every_uav (the former no_swarm): the same slot, but the leader serves d0 from (2,2)
+    at H_L and its cell is occupied (the follower's -x is masked)."""
+    sim = _flat_sim("every_uav")
+    assert not sim.masks["mask_ft"][0, 0, MX]
+    acts = {k: np.zeros((1, 1), np.int64) for k in ("er", "ap", "lt", "dc", "ft", "td")}
+    acts["lt"][:] = MY  # (2,2) -> (2,1): d0 (250, 250) is left behind
+    acts["ft"][:] = MX  # refused: still occupied at the start of the slot
+    rec = sim.step(acts, requests=np.array([[0, 0]]))
+    assert rec["served_by"][0].tolist() == [-1, -1] and rec["refused"][0] == 1
+    assert rec["e_pro_L"][0, 0] == pytest.approx(e_pro(100.0), rel=1e-12)
+    sim = _flat_sim("every_uav")
+    acts["lt"][:] = PY  # (2,2) -> (2,3); the follower stays at (3,2)
+    acts["ft"][:] = PY  # (3,2) -> (3,3)
+    sim.set_devices(np.array([[[250.0, 350.0], [850.0, 850.0]]]))  # d0 in (2,3)
+    sim.refresh()
+    rec = sim.step(acts, requests=np.array([[0, 0]]))
+    assert rec["served_by"][0].tolist() == [0, -1]  # the leader (row 0) serves d0
+    rate = rate_of(P_I * gain_ground(0.0, 150.0) / NOISE)
+    task = min(10e6, F_L * (hover(100.0) - 10e6 / rate))
+    assert rec["task_L"][0, 0] == pytest.approx(task, rel=1e-12)
+    assert rec["energy"][0] == pytest.approx(2 * e_pro(100.0) + e_comp(task), rel=1e-12)
+
+
+def test_swarm_geometry_flies_swarms_without_delegation():
+    """D15 swarm_geometry: the hand slot of the swarm system (a 3 x 3 grid), but DC may only
+    stay and TD = 1 is refused: the lacked type is dropped, not delegated."""
+    kw = dict(
+        leaders=[(1, 1)],
+        offsets=[(0, 0), (2, 2)],
+        leader_of=[0, 0],
+        omega_L=[{1, 2}],
+        omega_F=[{0, 3}, {2, 3}],
+        devices=[(320.0, 320.0), (100.0, 100.0), (120.0, 880.0), (880.0, 120.0)],
+    )
+    sim = make(**kw, no_swarm=True, no_swarm_mode="swarm_geometry")
+    assert not sim.sc.flat and sim.sc.n_serving == 2
+    assert not sim.masks["mask_td"][..., 1].any() and (sim.masks["mask_dc"].sum(-1) == 1).all()
+    acts = act(sim, lt=[PX], ft=[PY, MX], td=[1, 1])
+    rec = sim.step(acts, requests=np.array([[1, 0, 0, 0]]))
+    # Leader (1,1) -> (2,1); f0 offset (0,0) -> (0,1): cell (6,4); d0 (320, 320) is in (3,3),
+    # no follower's cell; nobody else requests inside a follower's cell either.
+    assert rec["refused"][0] == 2 and not rec["phi"].any() and rec["task_L"][0, 0] == 0.0
+    assert (rec["t_dele"] == 0).all() and (rec["e_tx_F"] == 0).all()
+    assert not rec["executed_td"].any()
+    same = make(**kw)
+    rec2 = same.step(acts, requests=np.array([[1, 0, 0, 0]]))
+    np.testing.assert_array_equal(rec["follower_pos"], rec2["follower_pos"])  # same geometry
+    np.testing.assert_array_equal(rec["leader_pos"], rec2["leader_pos"])
+
+
+def test_swarm_geometry_drops_what_swarms_delegate():
+    """A follower lacking its device's type: the swarm delegates it (TD = 1), swarm_geometry
+    drops it as ``drop_no_app``."""
+    kw = dict(
+        leaders=[(1, 1)],
+        offsets=[(1, 1), (2, 2)],
+        leader_of=[0, 0],
+        omega_L=[{1, 2}],
+        omega_F=[{0, 3}, {2, 3}],
+        devices=[(450.0, 550.0), (100.0, 100.0), (120.0, 880.0), (880.0, 120.0)],
+    )
+    acts_kw = dict(lt=[PX], ft=[PY, MX], td=[1, 0])  # leader -> (2,1): f0 (1,1)->(1,2) = (7,5)
+    for geo in (False, True):
+        extra = dict(no_swarm=True, no_swarm_mode="swarm_geometry") if geo else {}
+        sim = make(**kw, **extra)
+        dev = [(750.0, 550.0), (100.0, 100.0), (120.0, 880.0), (880.0, 120.0)]
+        sim.set_devices(np.array([dev]))
+        sim.refresh()
+        rec = sim.step(act(sim, **acts_kw), requests=np.array([[1, -1, -1, -1]]))
+        assert rec["served_by"][0, 0] == 0  # f0 at cell (7,5) holds d0 (750, 550)
+        if geo:
+            assert rec["drop_no_app"][0] == 1 and rec["task_L"][0, 0] == 0.0
+        else:
+            assert rec["drop_no_app"][0] == 0 and rec["phi"][0, 0, 0, 1]
+
+
+def test_tile_centred_shifts_the_lattice():
+    """D16: W = 1000, l = 300: G = 3 grids cover 900 m; centred, the lattice starts at 50 m."""
+    for tile, o in (("origin", 0.0), ("centred", 50.0)):
+        sim = make(
+            leaders=[(0, 0)],
+            offsets=[(0, 0), (1, 1)],
+            leader_of=[0, 0],
+            omega_L=[{1, 2}],
+            omega_F=[{0, 3}, {0, 3}],
+            devices=[(20.0, 20.0), (60.0, 60.0), (960.0, 960.0), (155.0, 155.0)],
+            W=1000.0,
+            tile=tile,
+        )
+        assert sim.sc.lattice_origin == o
+        np.testing.assert_allclose(sim.leader_xy()[0], [[o + 150.0, o + 150.0]])
+        np.testing.assert_allclose(sim.follower_xy()[0], [[o + 50.0] * 2, [o + 150.0] * 2])
+        # Device cells: origin: (0,0), (0,0), (9,9), (1,1); centred: outside, (0,0), (9,9), (1,1).
+        want = [0, 0, 99, 11] if tile == "origin" else [-1, 0, 99, 11]
+        assert sim.device_cell[0].tolist() == want
+        acts = act(sim, lt=[PX], ft=[PY, PY])
+        rec = sim.step(acts, requests=np.array([[0, 0, 0, 0]]))
+        # The leader flew from grid (0,0) to (1,0); the depot distance of its grid changed too.
+        np.testing.assert_allclose(rec["leader_pos"][0], [[o + 450.0, o + 150.0]])
+        d_home = sim._dret_tab[0]
+        assert d_home == pytest.approx(math.dist((o + 150.0, o + 150.0), (500.0, 0.0)))
 
 
 def test_move_constants():

@@ -210,7 +210,7 @@ class Coordinator:
         states = dict(self._leader_states(obs))
         for d in LEADER_DECISIONS:
             actions[d] = self._choose(d, states, obs, epsilon)
-        side = self.sim.Gc if self.sim.sc.no_swarm else self.sim.sc.G
+        side = self.sim.Gc if self.sim.sc.flat else self.sim.sc.G
         pobs = with_plan(obs, leader_next_cell(obs, actions["er"], actions["lt"], side))
         fstates = self._follower_states(pobs)
         self._flush_followers(fstates, obs)

@@ -105,7 +105,7 @@ def _neighbour_demand(
 
 def lt_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
     """Move toward the neighbouring large grid with the most devices."""
-    if sim.sc.no_swarm:
+    if sim.sc.flat:
         score = _neighbour_demand(sim, obs["leader_cell"], sim.Gc, 1, obs["cell_devices"])
     else:
         score = _neighbour_demand(sim, obs["leader_cell"], sim.sc.G, sim.L, obs["cell_devices"])
@@ -130,7 +130,7 @@ def ft_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.
     """Move toward the neighbouring small cell with the most devices (inside the swarm),
     anticipating the leader's move: the cells scored are those around where the follower lands
     in the swarm's next large grid (``leader_next_cell``, set by the coordinator)."""
-    _, cell = planned_cells(obs, sim.L, sim.sc.no_swarm)
+    _, cell = planned_cells(obs, sim.L, sim.sc.flat)
     score = _neighbour_demand(sim, cell, sim.Gc, 1, obs["cell_devices"])
     return _masked_argmax(score.astype(float), obs["mask_ft"], rng)
 

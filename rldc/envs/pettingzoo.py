@@ -164,8 +164,8 @@ class RLDCParallelEnv(ParallelEnv):
 
     def _observation_space(self, agent: str) -> gymnasium.spaces.Dict:
         sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
-        cell_L = (self.sim.Gc if sc.no_swarm else sc.G) - 1
-        cell_F = (self.sim.Gc if sc.no_swarm else sc.G * sc.l_over_q) - 1
+        cell_L = (self.sim.Gc if sc.flat else sc.G) - 1
+        cell_F = (self.sim.Gc if sc.flat else sc.G * sc.l_over_q) - 1
         pos_L = [(2 * M, cell_L), (N, M - 1)]
         if self._features is not None:
             dim = (
@@ -202,7 +202,7 @@ class RLDCParallelEnv(ParallelEnv):
     def _state_space(self) -> gymnasium.spaces.Box:
         sc, sim = self.sim.sc, self.sim
         level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
-        cell_L = (sim.Gc if sc.no_swarm else sc.G) - 1
+        cell_L = (sim.Gc if sc.flat else sc.G) - 1
         highs = {
             "t": [sc.T],
             "energy": [sc.E_max] * sim.M,

@@ -76,9 +76,10 @@ def reference_slot(
 
     Positions are horizontal (x, y) in m during the service phase; ``dist_L`` is the distance a
     non-returning leader flew (ignored when returning), ``d_ret`` a returning leader's distance to
-    the depot (ignored otherwise). ``requests[k]`` is a task type or -1. In ``no_swarm`` mode the
-    hovering leaders serve from their own small cells at H_L beside the followers, nobody
-    delegates, and ``served_by`` numbers leaders 0..M-1 and followers M..M+N-1.
+    the depot (ignored otherwise). ``requests[k]`` is a task type or -1. In ``sc.flat`` (no-swarm)
+    mode nobody delegates and ``served_by`` numbers leaders 0..M-1 and followers M..M+N-1; the
+    hovering leaders serve from their own small cells at H_L only under ``every_uav``. Under
+    ``swarm_geometry`` nobody delegates.
 
     Returns lists (per device, per leader, per follower) and scalars, named as in the slot record.
     """
@@ -89,7 +90,7 @@ def reference_slot(
 
     # --- the serving UAVs: (x, y, altitude, compute rate, hover time, placement).
     servers: list[tuple[float, float, float, float, float, Sequence[bool]]] = []
-    if sc.no_swarm:
+    if sc.flat:  # leader rows come first (they serve only under every_uav)
         for m in range(M):
             x, y = leader_pos[m]
             servers.append((x, y, sc.H_L, sc.f_L, t_hov_L[m], omega_L[m]))
@@ -97,18 +98,20 @@ def reference_slot(
         x, y = follower_pos[n]
         servers.append((x, y, sc.H_F, sc.f_F, t_hov_F[n], omega_F[n]))
     n_srv = len(servers)
-    first_follower = M if sc.no_swarm else 0
+    first_follower = M if sc.flat else 0
+    o = sc.lattice_origin  # the lattice's corner (tile, D16)
     cell_of_server: dict[tuple[int, int], int] = {}
     for j, (x, y, *_rest) in enumerate(servers):
-        if sc.no_swarm and j < M and eps[j]:
-            continue  # a leader at the depot serves nobody
-        cell_of_server[(int(math.floor(x / q)), int(math.floor(y / q)))] = j
+        if sc.flat and j < M and (eps[j] or not sc.leaders_serve):
+            continue  # a leader at the depot, or absent (followers_only), serves nobody
+        cell_of_server[(int(math.floor((x - o) / q)), int(math.floor((y - o) / q)))] = j
 
     # --- who serves whom: the UAV whose small cell holds the device.
     served_by = [-1] * K
     for k in range(K):
         x, y = device_pos[k]
-        served_by[k] = cell_of_server.get((int(math.floor(x / q)), int(math.floor(y / q))), -1)
+        cell = (int(math.floor((x - o) / q)), int(math.floor((y - o) / q)))
+        served_by[k] = cell_of_server.get(cell, -1)
 
     # --- eq. (1) and (3): uplink SINR and offload time of every requesting, served device.
     members: list[list[int]] = [[] for _ in range(n_srv)]
@@ -163,7 +166,7 @@ def reference_slot(
     overflow_L = [0.0] * M
     drop_leader_no_app = 0
     drop_no_app = 0
-    if sc.no_swarm:
+    if sc.flat:
         for m in range(M):
             if not eps[m]:
                 task_L[m] = task_srv[m]
@@ -185,7 +188,7 @@ def reference_slot(
             for c in range(C):
                 if count[n][c] == 0 or omega_F[n][c]:
                     continue
-                if td[n] and not eps[m]:
+                if td[n] and not eps[m] and not sc.no_swarm:  # swarm_geometry: nobody delegates
                     phi[n][c] = True
                     bits = count[n][c] * kappa
                     t_dele[n][c] = bits / r_mn
@@ -266,7 +269,7 @@ def reference_from_record(
     dist = [float(d) for d in record["dist_L"][b]]
     delta = record["delta"][b]
     M, N = len(eps), len(record["follower_pos"][b])
-    if sc.no_swarm:
+    if sc.flat:
         leader_of = [0] * N
     else:
         leader_of = [next(m for m in range(M) if delta[m][n]) for n in range(N)]

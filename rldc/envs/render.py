@@ -48,7 +48,7 @@ def render_frame(
         follower_xy = rec["follower_pos"]
         eps = rec["eps"].astype(bool)
         requests = rec["requests"]
-        leader_of = rec["delta"].argmax(axis=0) if not sc.no_swarm else sim.leader_of[b]
+        leader_of = rec["delta"].argmax(axis=0) if not sc.flat else sim.leader_of[b]
         ee = float(rec["ee"])
     else:
         leader_xy = sim.leader_xy()[b]
@@ -94,7 +94,7 @@ def render_frame(
     # UAVs: followers linked to their leader (or to its last position when it is away).
     swarm_cmap = colormaps["Set1"]
     lc = np.array([swarm_cmap(i % swarm_cmap.N) for i in range(M)])
-    if sc.no_swarm:
+    if sc.flat:
         f_col = np.tile(np.array((0.2, 0.2, 0.2, 1.0)), (N, 1))
     else:
         f_col = lc[leader_of]

@@ -20,8 +20,8 @@ number of numpy calls low; every trick below gives the same numbers as the direc
   * Positions are flat cell "keys" on one agent axis, leaders then followers (A = M + N). In swarm
     mode a leader's key is its large grid (x * G + y) and a follower's key is ``S_L + leader * L^2
     + offset`` (offset x * L + y, S_L = G^2), so one occupancy map, one neighbour table and one
-    conflict resolution serve leaders and followers alike; in ``no_swarm`` mode every UAV's key is
-    its small cell on the Gc x Gc lattice.
+    conflict resolution serve leaders and followers alike; in ``flat`` (no-swarm) mode every UAV's
+    key is its small cell on the Gc x Gc lattice.
   * What depends only on a cell is tabulated per scenario in ``_build_tables`` by calling the
     physics functions once on every cell: leader positions, depot distances, the forced-return
     threshold and E^ret; follower positions and the eq. (2) follower -> leader rate (a function of
@@ -82,7 +82,7 @@ class Simulator:
     """B independent copies of one scenario, stepped together. Reproducible from ``seed``.
 
     State attributes (leading batch axis): ``leader_cell (B,M,2)``, ``follower_off (B,N,2)``
-    (global small cells in ``no_swarm`` mode), ``leader_of (B,N)``, ``energy (B,M)``,
+    (global small cells in ``flat`` (no-swarm) mode), ``leader_of (B,N)``, ``energy (B,M)``,
     ``placement_L``/``omega_L``, ``omega_F``, ``popularity``. ``step`` replaces them with new arrays
     and never writes into an array it has handed out.
 
@@ -117,7 +117,10 @@ class Simulator:
         self._iM = np.arange(self.M)[None]
         self._iN = np.arange(self.N)[None]
         self.L = sc.l_over_q  # small cells per large-grid side
-        self.Gc = int(math.floor(sc.W / sc.q + 1e-9))  # small cells per region side
+        self.Gc = sc.Gc  # small cells per region side
+        self.o = sc.lattice_origin  # where the lattice starts on both axes (m), D16
+        self._absent_L = sc.leaders_absent  # D15 followers_only: leaders take no part
+        self._no_dele = sc.no_swarm and not sc.flat  # D15 swarm_geometry: DC stays, TD = 0
         self.placements = placement_table(sc.C, sc.S_L)
         self.P_fly = float(
             physics.propulsion_power(sc.v, sc.P0, sc.Pi, sc.U_tip, sc.v0, sc.d0, sc.rho, sc.s, sc.A)
@@ -132,7 +135,7 @@ class Simulator:
         self._zipf_bins = _rank_bins(self.zipf_cdf)
         # One leader slot, upper bound: a full move (P(v) l / v, even when l / v > tau) or a whole
         # slot of hovering (a blocked leader), whichever costs more, plus computing at full rate.
-        self._leader_move = sc.q if sc.no_swarm else sc.l
+        self._leader_move = sc.q if sc.flat else sc.l
         self._ret_factor = 2.0 if sc.return_round_trip else 1.0
         t_fly = self._leader_move / sc.v
         self.E_slot_max = (
@@ -159,12 +162,12 @@ class Simulator:
     def _build_tables(self) -> None:
         """Per-scenario lookup tables over cells (see the module docstring)."""
         sc, B, M, N = self.sc, self.B, self.M, self.N
-        side = self.Gc if sc.no_swarm else sc.G  # leader lattice
+        side = self.Gc if sc.flat else sc.G  # leader lattice
         self._side_L = side
         S_L = side * side
-        self._n_srv = M + N if sc.no_swarm else N
+        self._n_srv = M + N if sc.flat else N  # server rows (leaders serve only if every_uav)
         self._xy_L = _cell_xy(side)
-        self._lxy_tab = (self._xy_L + 0.5) * (sc.q if sc.no_swarm else sc.l)  # leader_xy()
+        self._lxy_tab = self.o + (self._xy_L + 0.5) * (sc.q if sc.flat else sc.l)  # leader_xy()
         d_home = np.hypot(self._lxy_tab[:, 0] - sc.depot[0], self._lxy_tab[:, 1] - sc.depot[1])
         self._dret_tab = d_home  # _depot_distance()
         d_next = d_home + self._leader_move  # _forced_return(): one more slot, then home
@@ -182,7 +185,7 @@ class Simulator:
             physics.propulsion_energy(dist, self._thov_L_tab, self.P_fly, self.P_hover, sc.v),
         )
         self._cellmap0 = np.full(B * (self.Gc**2 + 1), -1, dtype=np.int64)  # server per cell
-        if sc.no_swarm:
+        if sc.flat:
             self._nb_all = self._neighbour_table(side)
             self._fxy_tab = self._lxy_tab  # follower_xy(): small-cell centres
             self._cap_srv = np.concatenate([np.full(M, sc.f_L), np.full(N, sc.f_F)])
@@ -204,7 +207,7 @@ class Simulator:
             fc = np.repeat(self._xy_L, L2, axis=0) * L + np.tile(_cell_xy(L), (S_L, 1))
             self._fc_tab = fc
             self._fflat_tab = fc[:, 0] * self.Gc + fc[:, 1]
-            self._fxy_tab = (fc + 0.5) * sc.q
+            self._fxy_tab = self.o + (fc + 0.5) * sc.q
             h = self._fxy_tab - np.repeat(self._lxy_tab, L2, axis=0)
             pl = physics.air_to_air_path_loss_db(
                 np.hypot(h[:, 0], h[:, 1]), sc.H_L - sc.H_F, sc.f_c
@@ -216,7 +219,7 @@ class Simulator:
         # on the step (dx, dy) between the old and the new small cell. A cell's "wide" index
         # x * W2 + y, W2 = 2 Gc - 1, makes new - old + (Gc - 1)(W2 + 1) the step's table index.
         W2 = 2 * self.Gc - 1
-        xy = self._fc_tab if not sc.no_swarm else self._xy_L
+        xy = self._fc_tab if not sc.flat else self._xy_L
         self._wide_tab = xy[:, 0] * W2 + xy[:, 1]
         self._wide_off_tab = self._wide_tab + (self.Gc - 1) * (W2 + 1)
         step_xy = (_cell_xy(W2) - (self.Gc - 1)) * sc.q
@@ -236,6 +239,8 @@ class Simulator:
         self._boff_map = self._b * (self.Gc**2 + 1)
         self._boff_C = self._b * sc.C
         self._er0 = np.ones((B, M, 2), dtype=bool)
+        if self._absent_L:  # absent leaders never return (and never run low)
+            self._er0[..., 1] = False
         self._ap0 = np.ones((B, M, len(self.placements)), dtype=bool)
         self._td0 = np.ones((B, N, 2), dtype=bool)
         if sc.no_swarm:
@@ -276,7 +281,7 @@ class Simulator:
             pos = np.clip(pos, 0.0, np.nextafter(sc.W, 0.0))
         self.set_devices(pos)
         # UAVs.
-        if sc.no_swarm:
+        if sc.flat:
             cells = np.argsort(rng.random((B, self.Gc * self.Gc)), axis=1)[:, : M + N]
             xy = np.stack([cells // self.Gc, cells % self.Gc], axis=-1)
             self.leader_cell = xy[:, :M].copy()
@@ -310,10 +315,10 @@ class Simulator:
         if not np.isfinite(pos).all() or pos.min(initial=0.0) < 0 or pos.max(initial=0.0) >= sc.W:
             raise ValueError(f"device positions must lie in [0, W={sc.W}) m")
         self.device_pos = pos
-        cell = np.floor(pos / sc.q).astype(np.int64)
-        inside = (cell < self.Gc).all(axis=-1)
+        cell = np.floor((pos - self.o) / sc.q).astype(np.int64)  # on the UAVs' lattice (D16)
+        inside = ((cell >= 0) & (cell < self.Gc)).all(axis=-1)
         self.device_cell = np.where(inside, cell[..., 0] * self.Gc + cell[..., 1], -1)
-        centre_h = np.hypot(*np.moveaxis(pos - (cell + 0.5) * sc.q, -1, 0))
+        centre_h = np.hypot(*np.moveaxis(pos - (self.o + (cell + 0.5) * sc.q), -1, 0))
         pl = dict(
             f_c=sc.f_c, a=sc.los_a, b=sc.los_b, eta_los_db=sc.eta_los_db, eta_nlos_db=sc.eta_nlos_db
         )
@@ -337,7 +342,7 @@ class Simulator:
         self, leader_cell: IntArray | None = None, leader_of: IntArray | None = None
     ) -> IntArray:
         """Followers' global small cells (B,N,2)."""
-        if self.sc.no_swarm:
+        if self.sc.flat:
             return self.follower_off
         lc = self.leader_cell if leader_cell is None else leader_cell
         lo = self.leader_of if leader_of is None else leader_of
@@ -345,12 +350,12 @@ class Simulator:
 
     def leader_xy(self) -> FloatArray:
         """Leaders' horizontal positions (B,M,2) in m."""
-        side = self.sc.q if self.sc.no_swarm else self.sc.l
-        return (self.leader_cell + 0.5) * side
+        side = self.sc.q if self.sc.flat else self.sc.l
+        return self.o + (self.leader_cell + 0.5) * side
 
     def follower_xy(self) -> FloatArray:
         """Followers' horizontal positions (B,N,2) in m."""
-        return (self.follower_cell() + 0.5) * self.sc.q
+        return self.o + (self.follower_cell() + 0.5) * self.sc.q
 
     def energy_level(self) -> IntArray:
         """ER state: ceil(E_remain / E_unit) per leader (B,M)."""
@@ -391,7 +396,7 @@ class Simulator:
         lc, fo = self.leader_cell, self.follower_off
         lo = np.asarray(self.leader_of)
         lkey = lc[..., 0] * self._side_L + lc[..., 1]
-        if self.sc.no_swarm:
+        if self.sc.flat:
             fkey = fo[..., 0] * self.Gc + fo[..., 1]
         else:
             fkey = self._dc_base[lo] + fo[..., 0] * self.L + fo[..., 1]
@@ -401,7 +406,7 @@ class Simulator:
         """Cache the agent keys (B, A) and what follows from them."""
         self._key = key
         self._lo2 = self._bM + lo  # flat (env, leader) of each follower
-        if not self.sc.no_swarm:
+        if not self.sc.flat:
             M = self.M
             self._flat_lo = self._lo2.ravel()
             self._okey = self._okey_of_key[key[:, M:]]
@@ -417,15 +422,20 @@ class Simulator:
         forced = self.energy < self._need_tab[lkey]  # _forced_return()
         self._forced = forced
         free = self._free0.copy().ravel()  # flat (B, keys + 1) occupancy
-        free[key if B == 1 else key + self._boff_free] = False
+        occ = key[:, M:] if self._absent_L else key  # absent leaders occupy no cell
+        free[occ if B == 1 else occ + self._boff_free] = False
         self._nbr = self._nb_all.take(key, axis=0)  # (B, A, 4) neighbour keys, -1 off the lattice
+        if self._absent_L:  # absent leaders are stuck: they stay, whatever LT says (D4)
+            self._nbr[:, :M] = -1
         self._raw, mask = self._move_mask(free, self._nbr)  # (B, A, 4)
         lt, ft = mask[:, :M], mask[:, M:]
         if B > 1:  # publish C-contiguous masks
             lt, ft = lt.copy(), ft.copy()
-        if self.sc.no_swarm:
+        if self.sc.flat or self._no_dele:  # no clustering: staying is the only DC
             dc = np.zeros((B, N, M), dtype=bool)
             dc.ravel()[self._iaNM + self.leader_of] = True
+            if self._no_dele:
+                self._dck = self._dck_tab.take(self._okey, axis=0)
         else:
             # DC: the same offset must be free in the new swarm, and constraint (10) keeps a
             # swarm's last follower.
@@ -490,7 +500,7 @@ class Simulator:
         self._load_positions()
         self._nbr = self._nb_all[self._key]
         self._raw = self._raw & (self._nbr >= 0)  # nobody moves off the (new) lattice
-        if not self.sc.no_swarm:
+        if not self.sc.flat:
             self._dck = self._dck_tab[self._okey]
 
     # -------------------------------------------------------------------- step
@@ -560,6 +570,9 @@ class Simulator:
 
         # --- ER: return decisions (forced returns override a "stay").
         er = a_er.astype(bool)
+        if self._absent_L:  # ER = 1 is masked (D15): refused, the absent leader stays absent
+            er_refused = er.sum(axis=1)
+            er = np.zeros_like(er)
         forced = self._forced > er  # forced and chose to stay: the refused ER actions
         eps = er | self._forced
         ret = bool(eps.any())  # returns are rare: without one the where(eps, ...) are skipped
@@ -575,7 +588,7 @@ class Simulator:
             ok[:, :M] |= eps  # and its LT is never refused
 
         # --- DC and FT: follower clustering and moves. Conflicts go to the lowest index.
-        if sc.no_swarm:
+        if sc.flat:
             # One refusal per follower with a masked flat action (DC switch, TD = 1, or FT).
             ok[:, M:] &= (a_dc == leader_of) & (a_td == 0)
             # Leaders (index 0..M-1) have priority over followers for a contested cell.
@@ -620,6 +633,9 @@ class Simulator:
             new_key = np.where(move, target, key)
             np.copyto(new_key[:, M:], dkey, where=switch)
             td = a_td.astype(bool)
+            if self._no_dele:  # swarm_geometry (D15): TD = 1 is masked, refused, not done
+                ok[:, M:] &= ~td
+                td = np.zeros_like(td)
             self.follower_off = self._off_of_key.take(new_key[:, M:], axis=0)
         mover = move[:, :M]
         # Which chosen actions took effect (the learners learn only those; docs/model.md).
@@ -634,6 +650,8 @@ class Simulator:
         refused = k.A - ok.sum(axis=1)
         if ret:
             refused += n_forced
+        if self._absent_L:
+            refused += er_refused
         conflicts = lost.sum(axis=1)
 
         # --- commit positions; flight distances and hover times.
@@ -641,7 +659,7 @@ class Simulator:
         new_lkey = new_key[:, :M]
         self.leader_cell = self._xy_L.take(new_lkey, axis=0)
         self.leader_of = new_leader_of
-        if sc.no_swarm:  # follower tables are indexed by the global cell
+        if sc.flat:  # follower tables are indexed by the global cell
             old_fpos, new_fpos = old_key[:, M:], new_key[:, M:]
             self._set_positions(new_key, new_leader_of)
         else:  # by (leader grid, offset)
@@ -664,6 +682,8 @@ class Simulator:
             motion = motion + eps.view(np.int8) * 2
         dist_L = self._dist_L_tab[motion]
         t_hov_L = self._thov_L_tab[motion]  # physics.hover_time, 0 when returning
+        if self._absent_L:  # absent leaders (D15): no hovering, no flight, no energy
+            t_hov_L = np.zeros((B, M))
 
         # --- demand: requests of this slot.
         u = self.rng.random((2, B, self.K))
@@ -678,12 +698,13 @@ class Simulator:
         # --- who serves whom: the UAV whose small cell holds the device.
         n_srv = self._n_srv
         cellmap = self._cellmap0.copy()  # flat (B, Gc^2 + 1), -1; last column: outside devices
-        if sc.no_swarm:
+        if sc.flat:
             f_cell, l_cell = new_fpos, new_lkey
             if B > 1:
                 f_cell, l_cell = f_cell + self._boff_map, l_cell + self._boff_map
             cellmap[f_cell] = M + self._iN
-            cellmap[l_cell] = np.where(eps, -1, self._iM)
+            if not self._absent_L:  # every_uav: hovering leaders serve their cells too
+                cellmap[l_cell] = np.where(eps, -1, self._iM)
         else:
             f_cell = self._fflat_tab[new_fpos]
             cellmap[f_cell if B == 1 else f_cell + self._boff_map] = self._iN
@@ -693,7 +714,7 @@ class Simulator:
         srv = served_by.ravel()[act]
         if B > 1:
             srv += self._boff_K[act]  # flat (env, server) index
-        if sc.no_swarm:
+        if sc.flat:
             rx = np.where(served_by < M, self._rx_L, self._rx_F).ravel()[act]
             t_hov_srv = np.concatenate([t_hov_L, t_hov_F], axis=1)
             omega_srv = np.concatenate([self.omega_L, self.omega_F], axis=1)
@@ -722,11 +743,11 @@ class Simulator:
         local_bits = held.sum(axis=2) * k.kappa
 
         # --- eq. (5)-(6): processing at followers and leaders (delegation).
-        cap_srv = self._cap_srv if sc.no_swarm else k.f_F
+        cap_srv = self._cap_srv if sc.flat else k.f_F
         capacity = cap_srv * np.maximum(k.zero, t_hov_srv - min_t_off)
         task_srv = np.minimum(local_bits, capacity)
         executed["bits_to_L"] = np.zeros((B, N))  # replaced below when something is delegated
-        if sc.no_swarm:
+        if sc.flat:
             executed["executed_td"] = a_td == 0  # TD = 1 is refused without swarms
             phi_nc = np.zeros((B, N, C), dtype=bool)
             phi_any = False
@@ -743,7 +764,8 @@ class Simulator:
             overflow_F = local_bits - task_F
             n_lack = cnt - held  # requests of types the follower lacks
             hovers = ~eps.ravel()[self._lo2] if ret else np.ones((B, N), dtype=bool)
-            executed["executed_td"] = hovers  # TD matters only while the (new) leader hovers
+            # TD matters only while the (new) leader hovers; without delegation (D15) TD = 0.
+            executed["executed_td"] = a_td == 0 if self._no_dele else hovers
             tdok = td & hovers if ret else td  # TD = 1 and the leader hovers
             phi_nc = n_lack.astype(bool) & tdok[..., None]
             delta = new_leader_of[:, None, :] == self._arM3  # (B, M, N)
@@ -784,6 +806,8 @@ class Simulator:
         # --- energies (eq. 7-8 and the text); task_L is 0 for a returning leader.
         e_comp_L = physics.computing_energy(sc.xi, sc.f_L, task_L)
         e_pro_L = self._epro_L_tab[motion]  # physics.propulsion_energy, 0 when returning
+        if self._absent_L:
+            e_pro_L = np.zeros((B, M))
         e_ret_L = np.where(eps, self._eret_tab[old_key[:, :M]], 0.0) if ret else np.zeros((B, M))
         e_comp_F = physics.computing_energy(sc.xi, sc.f_F, task_F)
         e_tx_F = k.p_F * t_dele.sum(axis=2) if phi_any else np.zeros((B, N))

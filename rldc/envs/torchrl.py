@@ -193,8 +193,8 @@ class RLDCTorchEnv(EnvBase):
     def _observation_highs(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Upper bounds of every printed observation entry (all lower bounds are 0)."""
         sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
-        lead_side = self.sim.Gc if sc.no_swarm else sc.G
-        fol_side = self.sim.Gc if sc.no_swarm else sc.G * self.sim.L
+        lead_side = self.sim.Gc if sc.flat else sc.G
+        fol_side = self.sim.Gc if sc.flat else sc.G * self.sim.L
         level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
         who = np.full(N, M - 1)  # each follower's leader
         lt = np.concatenate([np.full(2 * M, lead_side - 1), who])

@@ -60,7 +60,7 @@ def local_states(
         out["lt"] = np.concatenate([obs["leader_cell"], size[..., None]], axis=2)
     if role in (None, "follower"):
         off = obs["follower_off"]
-        plan, cell = planned_cells(obs, sim.L, sim.sc.no_swarm)
+        plan, cell = planned_cells(obs, sim.L, sim.sc.flat)
         dev = obs["cell_devices"][b, cell[..., 0] * sim.Gc + cell[..., 1]]
         off_idx = off[..., 0] * sim.L + off[..., 1]
         out["dc"] = np.stack([lo, size[b, lo], off_idx], axis=2)

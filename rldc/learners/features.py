@@ -77,7 +77,7 @@ class FeatureEncoder:
         self.M, self.N, self.C = sim.M, sim.N, sim.C
         self.r = view
         self.w = 2 * view + 1
-        self.no_swarm = bool(sc.no_swarm)
+        self.no_swarm = bool(sc.flat)
         self.Gc = sim.Gc
         self.Ls = sim.L  # small cells per large-grid side
         self.G = sc.G
@@ -324,7 +324,7 @@ class FeatureEncoder:
             lack_m = np.zeros_like(lack_m)
 
         # --- leaders
-        l_xy = (lc + 0.5) * self.lead_m
+        l_xy = sc.lattice_origin + (lc + 0.5) * self.lead_m
         forced_l = (~obs["mask_er"][..., 0]).astype(np.float64)
         energy = obs["energy"]
         coarse_l = self._coarse_view(integ, lc, S, self.per)
@@ -347,7 +347,7 @@ class FeatureEncoder:
             region = valid & (np.floor_divide(xy, self.Ls) == mine).all(axis=-1)
             off = obs["follower_off"] / max(self.Ls - 1, 1)
             coarse_f = coarse_l[bM, lo]  # its leader's coarse view of the large grids
-        f_xy = (fc + 0.5) * sc.q
+        f_xy = sc.lattice_origin + (fc + 0.5) * sc.q
         my_l_xy = l_xy[bM, lo]
         d_lead = np.hypot(*np.moveaxis(f_xy - my_l_xy, -1, 0)) / self.lead_m
         if self.no_swarm:
