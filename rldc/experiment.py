@@ -265,13 +265,14 @@ def run_episode(
     epsilon: float | Callable[[int], float],
     learn: bool,
     guide: Callable[[int], float] | None = None,
+    on_record: Callable[[dict[str, np.ndarray]], None] | None = None,
 ) -> dict[str, Any]:
     """Play one episode of T slots in every environment; update the learners when ``learn``.
 
     ``epsilon``: a rate, or a function of the episode's slot t giving it; ``guide`` likewise the
     probability of heuristic-guided exploration (:meth:`Coordinator.act`). Returns the episode's
     E^effi (time average and Algorithm 1's sum), the mean learner metrics and the ``record/...``
-    per-slot means (:mod:`rldc.metrics`)."""
+    per-slot means (:mod:`rldc.metrics`). ``on_record`` is called with every slot record."""
     obs = sim.reset(seed=seed)
     coord.reset()
     T = sim.sc.T
@@ -286,6 +287,8 @@ def run_episode(
         next_obs = sim.observe()
         ee[t] = record["ee"]
         rec_means.add(record)
+        if on_record is not None:
+            on_record(record)
         if learn:
             metrics = coord.update(obs, states, actions, record, next_obs, done=t == T - 1)
             for k, v in metrics.items():
@@ -334,6 +337,7 @@ def evaluate_episodes(
     episodes: int,
     rngs: dict[str, np.random.Generator],
     first: int = 0,
+    on_record: Callable[[dict[str, np.ndarray]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """:func:`evaluate` (evaluation episodes first .. first+episodes-1) returning each episode's
     :func:`run_episode` result (with the ``record/...`` means). Greedy DQN heads draw nothing
@@ -345,7 +349,11 @@ def evaluate_episodes(
         for i in range(first, first + episodes):
             for j, r in enumerate(rngs.values()):
                 r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
-            out.append(run_episode(sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False))
+            out.append(
+                run_episode(
+                    sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False, on_record=on_record
+                )
+            )
     finally:
         for k, r in rngs.items():
             r.bit_generator.state = saved[k]

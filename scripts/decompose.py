@@ -1,0 +1,85 @@
+"""Where the energy goes and what is served, per slot and per role (leader, follower, no-swarm
+UAV), for a trained run or a fixed policy, evaluated greedily on the common evaluation seeds.
+
+    python scripts/decompose.py runs/<run>                 # its config and final checkpoint
+    python scripts/decompose.py algo=greedy                # a config (rldc-train overrides)
+    python scripts/decompose.py algo=greedy algo.no_swarm=true env.no_swarm_mode=every_uav
+    python scripts/decompose.py algo=greedy env=capacity_bound --episodes 10 --out table.md
+
+Prints a markdown table (rldc.metrics.decomposition_markdown): requests, captured, computed,
+dropped by cause, distance flown, hover time, each energy term and E^effi, per slot, per role
+and per UAV of the role. The aggregation lives in rldc.metrics (RoleMeans).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rldc import checkpoint as ckpt
+from rldc.config import validate
+from rldc.envs.simulator import Simulator
+from rldc.experiment import CHECKPOINT, CONFIG, SUMMARY, build, evaluate_episodes, run_meta
+from rldc.metrics import RoleMeans, decomposition_markdown
+from rldc.train import _plain, compose_config
+
+
+def load(target: list[str]) -> tuple[dict[str, Any], dict[str, Any] | None, str]:
+    """(validated config, coordinator state or None, what) of a run directory or overrides."""
+    if len(target) == 1 and Path(target[0]).is_dir():
+        run = Path(target[0])
+        source = run / CONFIG if (run / CONFIG).exists() else run / SUMMARY
+        data = json.loads(source.read_text())
+        c = validate(data.get("config", data) if source.name == SUMMARY else data)
+        _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
+        return c, payload["coordinator"], str(run)
+    c = validate(_plain(compose_config(target)))
+    learned = [d for d in ("er", "ap", "lt", "dc", "ft", "td") if c["algo"][d] == "learn"]
+    if learned:
+        sys.exit(f"algo decisions {learned} are learned: give a run directory, or a fixed policy")
+    return c, None, " ".join(target)
+
+
+def decompose(c: dict[str, Any], state: dict[str, Any] | None, episodes: int, first: int = 0):
+    """RoleMeans means of ``episodes`` greedy evaluation episodes (B = 1, evaluation seeds)."""
+    sim, coord, rngs = build(c)
+    sim = Simulator(sim.sc, batch_size=1, seed=0)
+    coord = coord.on(sim)
+    if state is not None:
+        coord.load_state_dict(state)
+    roles = RoleMeans(sim.sc)
+    res = evaluate_episodes(sim, coord, episodes, rngs, first, on_record=roles.add)
+    return sim.sc, roles.means(), [r["ee_mean"] for r in res]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("target", nargs="+", help="a run directory, or rldc-train overrides")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None, help="also write the table here")
+    args = ap.parse_args(argv)
+    if args.episodes < 1 or args.first < 0:
+        ap.error("--episodes must be >= 1 and --first >= 0")
+    t0 = time.perf_counter()
+    c, state, what = load(args.target)
+    sc, means, ee = decompose(c, state, args.episodes, args.first)
+    mean_ee = sum(ee) / len(ee)
+    text = (
+        f"Decomposition of `{what}` (algo {c['algo']['name']}; no_swarm={sc.no_swarm}, "
+        f"no_swarm_mode={sc.no_swarm_mode}, tile={sc.tile}), {args.episodes} greedy evaluation "
+        f"episodes of {sc.T} slots from {args.first}; time-average E^effi {mean_ee:.1f} bit/J; "
+        f"{time.perf_counter() - t0:.0f} s\n\n" + decomposition_markdown(means, sc) + "\n"
+    )
+    print(text, end="")
+    if args.out is not None:
+        args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
