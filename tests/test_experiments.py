@@ -50,6 +50,18 @@ EXPECTED = {
     "fig3_ci": {"env.K": 500, "env.v": "10,20,50", "algo": ALGOS, "seed": "0"},
     "fig4_ci": {"env.K": 500, "env.q": "25,50,75", "env.S_L": "1,10", "algo": "rldc", "seed": 0},
 }
+SENS = {
+    "env": "paper,capacity_bound",
+    "env.no_swarm_mode": "followers_only,every_uav,swarm_geometry",
+    "algo": "random,greedy",
+    "env.follower_motion": "physical,literal",
+    "env.l_over_q": "2,3,4",
+}
+EXPECTED.update({
+    "sensitivity": {**SENS, "seed": "0,1,2"},
+    "sensitivity_quick": {**SENS, "seed": 0},
+    "sensitivity_ci": {**SENS, "env.follower_motion": "physical", "env.l_over_q": 3, "seed": 0},
+})  # fmt: skip
 ABLATION_VARIANTS = [
     {"name": "rldc"},
     {"name": "er_threshold", "er": "threshold"},
@@ -73,6 +85,8 @@ BUDGETS = {  # name: (train.episodes, train.slots, eval.episodes)
     "fig3_ci": (2, 10, 2),
     "fig4_ci": (2, 10, 2),
     "ablation_ci": (2, 10, 2),
+    "sensitivity": (1, 100, 10),
+    "sensitivity_quick": (1, 50, 5),
 }
 
 
@@ -144,6 +158,45 @@ def test_preset_overrides_compose():
     assert local.hydra.launcher._target_.endswith("LocalLauncher")
     fig4 = _compose(["experiment=fig4", "env.q=25"])
     assert (fig4.env.q, fig4.env.l_over_q, fig4.env.W) == (25.0, 3, 2500.0)  # l = 3q = 75 m
+
+
+def test_capacity_bound_binds():
+    """env=capacity_bound (K = 5,000, p_request = 1): greedy followers overflow their computing
+    capacity (f_F T_hov < 8 requests a cell), the paper's demand almost never does."""
+    from rldc.config import validate
+    from rldc.experiment import build, run_episode
+
+    over = {}
+    for env in ("paper", "capacity_bound"):
+        cfg = _compose([f"env={env}", "algo=greedy", "train.slots=10"], False)
+        c = validate(cfg)
+        assert c["env"]["K"] == {"paper": 500, "capacity_bound": 5000}[env]
+        sim, coord, _ = build(c)
+        res = run_episode(sim, coord, seed=3, epsilon=0.0, learn=False)
+        over[env] = res["record"]["record/overflow_tasks"]
+    assert over["capacity_bound"] > 10 and over["paper"] < 1
+
+
+def test_sensitivity_ci_runs_the_factorial(tmp_path):
+    """sensitivity_ci through the CLI: 3 modes x 2 regimes x 2 policies, all without swarms."""
+    sweep = _multirun(tmp_path, "sensitivity_ci")
+    s = _summaries(sweep)
+    got = {
+        (
+            x["config"]["env"]["no_swarm_mode"],
+            x["config"]["env"]["p_request"],
+            x["config"]["algo"]["name"],
+        )
+        for x in s
+    }
+    assert len(s) == 12 and got == {
+        (m, p, a)
+        for m in ("followers_only", "every_uav", "swarm_geometry")
+        for p in (0.5, 1.0)
+        for a in ("random", "greedy")
+    }
+    assert all(x["config"]["env"]["no_swarm"] and x["config"]["env"]["K"] == 60 for x in s)
+    assert all(math.isfinite(x["eval_ee_mean"]) and x["eval_ee_mean"] > 0 for x in s)
 
 
 def test_fig4_storage_masks():
