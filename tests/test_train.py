@@ -214,6 +214,11 @@ def test_bad_dqn_values_refused_with_the_key(make_cfg) -> None:
         ("learner.epsilon_decay=1.5", r"learner\.epsilon_decay=1\.5"),
         ("learner.guide=-0.1", r"learner\.guide=-0\.1"),
         ("env.T=7", r"env\.T=7"),
+        (
+            "env.no_swarm_mode=all",
+            r"env\.no_swarm_mode='all': must be one of \['followers_only', 'every_uav', 'swarm_ge",
+        ),
+        ("env.tile=corner", r"env\.tile='corner': must be one of \['origin', 'centred'\]"),
     ],
 )
 def test_bad_values_refused_with_the_key(make_cfg, override: str, match: str) -> None:
@@ -239,6 +244,24 @@ def test_algorithms_compose(make_cfg) -> None:
     assert c["env"]["no_swarm"] and c["algo"]["td"] == "never"
     assert validate(make_cfg("algo=fixed_swarm"))["algo"]["dc"] == "stay"
     assert validate(make_cfg("algo=greedy"))["algo"]["lt"] == "greedy"
+
+
+def test_swarm_geometry_through_the_coordinator(make_cfg) -> None:
+    """algo.no_swarm=true + env.no_swarm_mode=swarm_geometry: the swarm lattice, the coordinator
+    fixes DC = stay and TD = never, and a greedy episode neither switches nor delegates."""
+    from rldc.experiment import build, run_episode
+
+    c = validate(make_cfg("algo=greedy", "algo.no_swarm=true", "env.no_swarm_mode=swarm_geometry"))
+    sim, coord, _ = build(c)
+    assert sim.sc.no_swarm and not sim.sc.flat and sim.masks["mask_lt"].shape[-1] == 4
+    assert (coord.sources["dc"], coord.sources["td"], coord.sources["lt"]) == (
+        "stay", "never", "greedy"
+    )  # fmt: skip
+    recs: list = []
+    res = run_episode(sim, coord, seed=1, epsilon=0.0, learn=False, on_record=recs.append)
+    assert len(recs) == c["train"]["slots"] and res["ee_mean"] > 0
+    assert not any(r["phi"].any() or r["dc_switch"].any() or r["e_tx_F"].any() for r in recs)
+    assert sum(int(r["drop_no_app"].sum()) for r in recs) > 0  # lacked types are dropped
 
 
 # --------------------------------------------------------------------------- eval CLI

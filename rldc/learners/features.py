@@ -297,8 +297,9 @@ class FeatureEncoder:
         cell_dev, cell_req = obs["cell_devices"], obs["cell_requests"]
         occ_s = np.zeros((B, Gc * Gc), dtype=np.int8)
         occ_s[bM, fc[..., 0] * Gc + fc[..., 1]] = 1
-        if self.no_swarm:  # one shared lattice: every UAV blocks every other
-            occ_s[bM, lc[..., 0] * Gc + lc[..., 1]] = 1
+        if self.no_swarm:  # one shared lattice: every UAV blocks every other ...
+            if not sc.leaders_absent:  # ... but absent leaders (followers_only, D15)
+                occ_s[bM, lc[..., 0] * Gc + lc[..., 1]] = 1
             occ_l = occ_s
         else:
             occ_l = np.zeros((B, S * S), dtype=np.int8)
