@@ -46,7 +46,9 @@ def _rollout(sim: Simulator, coord: Coordinator, slots: int, epsilons=(0.0, 0.5,
 
 @pytest.mark.parametrize("no_swarm", [False, True])
 def test_masked_actions_never_chosen_over_a_rollout(no_swarm: bool) -> None:
-    sim = Simulator(Scenario(T=12, no_swarm=no_swarm), batch_size=3, seed=4)
+    # every_uav: the leaders act without swarms too (followers_only has no leader learners)
+    sc = Scenario(T=12, no_swarm=no_swarm, no_swarm_mode="every_uav")
+    sim = Simulator(sc, batch_size=3, seed=4)
     fac = make_dqn_factory(SMALL, seed=0, device="cpu")
     coord = Coordinator(
         sim, {d: "learn" for d in DECISIONS}, fac, rng=np.random.default_rng(0),
@@ -324,7 +326,7 @@ def test_train_end_to_end(tmp_path: Path, extra: list[str]) -> None:
     assert len(on_disk["eval_ee"]) == 1 and all(math.isfinite(x) for x in on_disk["eval_ee"])
     assert math.isfinite(summary["eval_ee_mean"]) and summary["eval_ee_mean"] >= 0
     sizes = on_disk["table_sizes"]
-    learned = {"algo=fixed_swarm": 5, "algo=no_swarm": 4}.get(extra[0], 6)
+    learned = {"algo=fixed_swarm": 5, "algo=no_swarm": 1}.get(extra[0], 6)  # no_swarm: FT (D15)
     assert len(sizes) == learned and all(v > 0 for k, v in sizes.items() if k != "ap")
     assert (tmp_path / "checkpoint.pt").exists()
 

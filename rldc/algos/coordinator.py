@@ -126,6 +126,10 @@ class Coordinator:
             # No swarm: there is no clustering or delegation to decide.
             for d, rule in (("dc", "stay"), ("td", "never")):
                 self.sources[d] = rule
+        if sim.sc.leaders_absent:
+            # followers_only (docs/model.md D15): the leaders take no part; nothing to decide.
+            for d, rule in (("er", "never"), ("ap", "keep"), ("lt", "random")):
+                self.sources[d] = rule
         self.decisions = decisions_of(sim)
         if any(s == "learn" for s in self.sources.values()) and learner_factory is None:
             raise ValueError("a learned decision needs a learner (learner.kind)")
