@@ -81,6 +81,9 @@ class Scenario:
     no_swarm_mode: str = "followers_only"  # with no_swarm: "followers_only", "every_uav",
     # "swarm_geometry" (D15; ignored without no_swarm)
     tile: str = "origin"  # "origin" or "centred": where the UAVs' lattice lies in the region (D16)
+    # --- beyond the paper (sensitivity study only, D17): a fifth LT / FT action 4 = stay
+    leader_stay: bool = False
+    follower_stay: bool = False
 
     # ------------------------------------------------------------------ derived
     @property
@@ -129,6 +132,15 @@ class Scenario:
         return (self.W - covered) / 2.0
 
     @property
+    def action_counts(self) -> dict[str, int]:
+        """Choices per decision (the one place every consumer reads them from): LT and FT have
+        the 4 moves of eq. (12)-(13), plus 4 = stay with ``leader_stay`` / ``follower_stay``."""
+        return {
+            "er": 2, "ap": self.n_placements, "lt": 5 if self.leader_stay else 4,
+            "dc": self.M, "ft": 5 if self.follower_stay else 4, "td": 2,
+        }  # fmt: skip
+
+    @property
     def cells_per_swarm(self) -> int:
         """Small cells in one large grid."""
         return self.l_over_q**2
@@ -161,7 +173,9 @@ class Scenario:
                 if isinstance(val, float) and val.is_integer():
                     raise ValueError(f"{name}={val!r}: must be an integer, not a float")
                 raise ValueError(f"{name}={val!r}: must be an integer")
-        for name in ("count_delegation_tx", "return_round_trip", "no_swarm"):
+        switches = ("count_delegation_tx", "return_round_trip", "no_swarm", "leader_stay",
+                    "follower_stay")  # fmt: skip
+        for name in switches:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be true or false")
         for name, lo in (("M", 1), ("N", 1), ("K", 0), ("C", 1), ("S_L", 1), ("S_F", 1)):

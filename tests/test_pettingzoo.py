@@ -20,16 +20,42 @@ def _small(**kw) -> RLDCParallelEnv:
 
 
 # ------------------------------------------------------------------------ API conformance
-@pytest.mark.parametrize("extra", [{}, {"no_swarm": True}])
+@pytest.mark.parametrize(
+    "extra", [{}, {"no_swarm": True}, {"leader_stay": True, "follower_stay": True}]
+)
 def test_parallel_api(extra):
     env = _small(**extra)
     parallel_api_test(env, num_cycles=40)
     assert env.agents == []  # the test played the episode to its truncation
 
 
-@pytest.mark.parametrize("extra", [{}, {"no_swarm": True}])
+@pytest.mark.parametrize(
+    "extra", [{}, {"no_swarm": True}, {"leader_stay": True, "follower_stay": True}]
+)
 def test_aec_api(extra):
     api_test(parallel_to_aec(_small(**extra)), num_cycles=40)
+
+
+def test_stay_actions_widen_the_spaces():
+    """D17: LT / FT with a fifth action (stay), in both layouts, from Scenario.action_counts."""
+    P = _small().unwrapped.scenario.n_placements
+    env = _small(follower_stay=True)
+    assert env.action_space("leader_0").n == P + 4 and env.action_space("follower_0").n == 10 * 3
+    both = _small(leader_stay=True, follower_stay=True, actions="factored")
+    assert both.action_space("leader_0").nvec.tolist() == [2, P, 5]
+    assert both.action_space("follower_0").nvec.tolist() == [3, 5, 2]
+    obs, _ = env.reset(seed=1)
+    mask = obs["follower_0"]["action_mask"]
+    assert mask.shape == (30,)
+    # a follower's own-swarm DC with FT = 4 (stay) and TD = 0 is always valid
+    lo = int(env.unwrapped.sim.leader_of[0, 0])
+    assert mask[spaces.encode_follower(lo, 4, 0, n_ft=5)] == 1
+    acts = {a: env.action_space(a).sample() for a in env.agents}
+    acts["follower_0"] = int(spaces.encode_follower(lo, 4, 0, n_ft=5))
+    before = env.unwrapped.sim.follower_off[0, 0].copy()
+    env.step(acts)
+    assert env.unwrapped.sim.follower_off[0, 0].tolist() == before.tolist()  # kept its offset
+    assert env.unwrapped.slot_record["executed_ft"][0]
 
 
 def test_agents_spaces_metadata():

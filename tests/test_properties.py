@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rldc.algos.rules import random_actions as _random_actions
-from rldc.envs.simulator import MOVES, Simulator
+from rldc.envs.simulator import MOVES, STEPS, Simulator
 from rldc.scenario import Scenario
 
 SLOTS = 25
@@ -57,6 +57,8 @@ def scenarios(draw: st.DrawFn, no_swarm: bool = False) -> Scenario:
         no_swarm=no_swarm or geometry,
         no_swarm_mode="swarm_geometry" if geometry else mode,
         tile=draw(st.sampled_from(["origin", "centred"])),
+        leader_stay=draw(st.booleans()),
+        follower_stay=draw(st.booleans()),
         E_max=draw(st.sampled_from([60e3, 300e3])),
         E_unit=10e3,
         T=SLOTS,
@@ -68,8 +70,9 @@ def random_actions(sim: Simulator, rng: np.random.Generator) -> dict[str, np.nda
 
 
 def legal_moves(cells: np.ndarray, occupied: set, side: int) -> np.ndarray:
-    """(A, 4): the move lands inside a side x side lattice on a cell not in ``occupied``."""
-    out = np.zeros((len(cells), 4), dtype=bool)
+    """(A, 5): the move lands inside a side x side lattice on a cell not in ``occupied``
+    (column 4, the stay action of D17, never moves)."""
+    out = np.zeros((len(cells), 5), dtype=bool)
     for a, c in enumerate(cells):
         for d, mv in enumerate(MOVES):
             t = (int(c[0] + mv[0]), int(c[1] + mv[1]))
@@ -160,14 +163,14 @@ def check_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> None:
             if eps[m]:
                 assert not step.any()
                 continue
-            target = tuple(lc0[m] + MOVES[lt[m]])
+            target = tuple(lc0[m] + STEPS[lt[m]])
             ok = legal_L[m, lt[m]]
             beaten = any(
-                not eps[j] and legal_L[j, lt[j]] and tuple(lc0[j] + MOVES[lt[j]]) == target
+                not eps[j] and legal_L[j, lt[j]] and tuple(lc0[j] + STEPS[lt[j]]) == target
                 for j in range(m)
             )
             if ok and not beaten:
-                np.testing.assert_array_equal(step, MOVES[lt[m]])
+                np.testing.assert_array_equal(step, STEPS[lt[m]])
                 assert rec["dist_L"][b, m] == sc.l
             else:
                 assert not step.any() and rec["dist_L"][b, m] == 0
@@ -180,7 +183,7 @@ def check_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> None:
         arrivals = {(int(lo1[n]), int(off1[n][0]), int(off1[n][1])) for n in np.flatnonzero(switch)}
         ft = acts["ft"][b]
 
-        targets = [(int(lo0[n]), *(int(x) for x in off0[n] + MOVES[ft[n]])) for n in range(sc.N)]
+        targets = [(int(lo0[n]), *(int(x) for x in off0[n] + STEPS[ft[n]])) for n in range(sc.N)]
         legal = [0 <= t[1] < L and 0 <= t[2] < L and t not in occupied for t in targets]
         for n in range(sc.N):
             if attempt[n]:
@@ -193,7 +196,7 @@ def check_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> None:
                 not attempt[j] and legal[j] and targets[j] == t for j in range(n)
             )
             if legal[n] and not beaten:
-                np.testing.assert_array_equal(off1[n] - off0[n], MOVES[ft[n]])
+                np.testing.assert_array_equal(off1[n] - off0[n], STEPS[ft[n]])
             else:
                 np.testing.assert_array_equal(off1[n], off0[n])
         # Physical motion: a follower pays for the straight line between old and new cells.
@@ -232,7 +235,7 @@ def check_no_swarm_slot(sim: Simulator, pre: dict, acts: dict, rec: dict) -> Non
         for u in range(sc.M + sc.N):
             if steps[u]:
                 assert u in movers
-                np.testing.assert_array_equal(after[u] - before[u], MOVES[moves[u]])
+                np.testing.assert_array_equal(after[u] - before[u], STEPS[moves[u]])
 
 
 def run_episode(sc: Scenario, seed: int, B: int) -> None:

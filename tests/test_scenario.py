@@ -107,6 +107,8 @@ REFUSALS = [
         r"no_swarm_mode='all': must be one of \['followers_only', 'every_uav', 'swarm_geometry'\]",
     ),
     (dict(tile="corner"), r"tile='corner': must be one of \['origin', 'centred'\]"),
+    (dict(leader_stay="yes"), r"leader_stay='yes': must be true or false"),
+    (dict(follower_stay=1), r"follower_stay=1: must be true or false"),
     (dict(no_swarm=True, no_swarm_mode="swarm_geometry", M=3, N=2), r"N=2: must be >= M=3"),
 ]
 

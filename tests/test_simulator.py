@@ -1268,5 +1268,77 @@ def test_tile_centred_shifts_the_lattice():
         assert d_home == pytest.approx(math.dist((o + 150.0, o + 150.0), (500.0, 0.0)))
 
 
+# ------------------------------------------------- stay actions (D17, beyond the paper)
+def test_stay_actions_hand_slot():
+    """leader_stay + follower_stay: LT / FT = 4 stays (hovers the whole slot, executed); a
+    follower boxed in by the lattice's edge and its swarm gets only "stay" (not D4's all-true)."""
+    kw = dict(
+        leaders=[(1, 1)],
+        offsets=[(0, 0), (1, 0), (0, 1)],
+        leader_of=[0, 0, 0],
+        omega_L=[{1, 2}],
+        omega_F=[{0, 3}, {2, 3}, {0, 1}],
+        devices=[(350.0, 350.0), (100.0, 100.0), (120.0, 880.0), (880.0, 120.0)],
+    )
+    sim = make(**kw, leader_stay=True, follower_stay=True)
+    assert sim.sc.action_counts["lt"] == 5 and sim.sc.action_counts["ft"] == 5
+    assert sim.masks["mask_lt"].shape == (1, 1, 5) and sim.masks["mask_ft"].shape == (1, 3, 5)
+    assert sim.masks["mask_ft"][0, 0].tolist() == [False, False, False, False, True]  # boxed in
+    assert sim.masks["mask_ft"][0, :, 4].all() and sim.masks["mask_lt"][0, 0, 4]
+    acts = act(sim, lt=[4], ft=[4, 4, PY])  # f2 (0,1) -> (0,2)
+    rec = sim.step(acts, requests=np.array([[0, -1, -1, -1]]))
+    assert rec["dist_L"][0, 0] == 0.0 and rec["t_hov_L"][0, 0] == TAU
+    assert rec["e_pro_L"][0, 0] == pytest.approx(P_HOV * TAU, rel=1e-12)
+    assert rec["dist_F"][0].tolist() == [0.0, 0.0, 100.0]
+    assert rec["e_pro_F"][0, 0] == pytest.approx(P_HOV * TAU, rel=1e-12)
+    assert rec["executed_lt"][0, 0] and rec["executed_ft"][0].all()
+    assert rec["refused"][0] == 0 and rec["conflicts"][0] == 0
+    assert sim.follower_off[0].tolist() == [[0, 0], [1, 0], [0, 2]]
+    # d0 (350, 350) lies in f0's cell (3,3): served from there with the whole slot's hover time
+    rate = rate_of(P_I * gain_ground(0.0) / NOISE)
+    assert rec["task_F"][0, 0] == pytest.approx(min(10e6, F_F * (TAU - 10e6 / rate)), rel=1e-12)
+    # Only leaders stay: FT keeps 4 moves (4 is outside its space), a boxed-in follower D4's mask.
+    lead = make(**kw, leader_stay=True)
+    assert lead.masks["mask_ft"].shape == (1, 3, 4) and lead.masks["mask_ft"][0, 0].all()
+    with pytest.raises(ValueError, match=r"action 'ft'=4 is outside its space \[0, 3\]"):
+        lead.step(act(lead, lt=[4], ft=[4, 0, 0]))
+    plain = make(**kw)
+    with pytest.raises(ValueError, match=r"action 'lt'=4 is outside its space \[0, 3\]"):
+        plain.step(act(plain, lt=[4]))
+
+
+def test_stay_through_the_coordinator_and_plan():
+    """The decisions' sizes come from Scenario.action_counts; greedy and learned (tabular) LT /
+    FT act within the 5-wide masks; a staying leader's plan is its own grid (code 4)."""
+    from rldc.algos.coordinator import Coordinator, decisions_of
+    from rldc.algos.plan import leader_next_cell, planned_cells, with_plan
+    from rldc.experiment import make_learner_factory, run_episode
+
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=8, leader_stay=True, follower_stay=True)
+    sim = Simulator(sc, batch_size=2, seed=3)
+    d = decisions_of(sim)
+    assert (d["lt"].n_actions, d["ft"].n_actions, d["er"].n_actions) == (5, 5, 2)
+    obs = sim.reset(seed=3)
+    lt = np.full((2, 2), 4)
+    nxt = leader_next_cell(obs, np.zeros((2, 2), np.int64), lt, sc.G)
+    np.testing.assert_array_equal(nxt, obs["leader_cell"])
+    plan, cell = planned_cells(with_plan(obs, nxt), sim.L)
+    assert (plan == 4).all() and (cell == obs["follower_cell"]).all()
+    greedy = {"er": "threshold", "ap": "popularity", "lt": "greedy", "dc": "stay", "ft": "greedy",
+              "td": "greedy"}  # fmt: skip
+    coord = Coordinator(sim, greedy, None, rng=np.random.default_rng(0))
+    recs: list = []
+    run_episode(sim, coord, seed=5, epsilon=0.0, learn=False, on_record=recs.append)
+    assert all(r["refused"].sum() == 0 for r in recs)
+    cfg = {"learner": {"kind": "tabular", "beta": 0.1, "sigma": 0.9, "q_over": "independent",
+                       "state": "printed"}}  # fmt: skip
+    fac = make_learner_factory(cfg, np.random.default_rng(1), "cpu")
+    learned = Coordinator(
+        sim, {k: "learn" for k in greedy}, fac, rng=np.random.default_rng(2), state_fn=fac.state_fn
+    )
+    run_episode(sim, learned, seed=6, epsilon=0.5, learn=True)
+    assert learned.learners["ft"].q.n_actions == 5 and learned.learners["lt"].q.n_actions == 5
+
+
 def test_move_constants():
     assert MOVES.tolist() == [[1, 0], [-1, 0], [0, 1], [0, -1]]

@@ -44,6 +44,13 @@ def test_check_env_specs_no_swarm():
     check_env_specs(make(3, no_swarm=True), seed=1)
 
 
+def test_check_env_specs_stay_actions():
+    """D17: a fifth LT / FT action: the flat spaces grow to P + 5 and 10 M."""
+    env = make(3, leader_stay=True, follower_stay=True)
+    check_env_specs(env, seed=1)
+    assert (env.n_leader_actions, env.n_follower_actions) == (env.n_placements + 5, 10 * 3)
+
+
 def test_spec_layout():
     env = make(2)
     sc, M, N, C = env.scenario, env.sim.M, env.sim.N, env.sim.C

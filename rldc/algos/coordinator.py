@@ -40,7 +40,7 @@ class Decision:
 def decisions_of(sim: Simulator) -> dict[str, Decision]:
     """The six decisions of a simulator's scenario."""
     M, N = sim.M, sim.N
-    sizes = {"er": 2, "ap": len(sim.placements), "lt": 4, "dc": M, "ft": 4, "td": 2}
+    sizes = sim.sc.action_counts  # LT / FT: 4 moves, or 5 with a stay action (D17)
     return {
         d: Decision(
             d,

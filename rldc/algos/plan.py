@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.envs.simulator import MOVES
+from rldc.envs.simulator import MOVES, STEPS
 
 
 def leader_next_cell(
@@ -20,7 +20,7 @@ def leader_next_cell(
     lattice's edge) its own cell. ``side``: cells per side of the leaders' lattice. A lost
     conflict or a stuck leader (all moves blocked: its mask is all true) is not foreseen."""
     allowed = np.take_along_axis(obs["mask_lt"], lt[..., None], axis=2)[..., 0]
-    target = obs["leader_cell"] + MOVES[lt]
+    target = obs["leader_cell"] + STEPS[lt]  # LT = 4 (leader_stay, D17): its own cell
     inside = ((target >= 0) & (target < side)).all(axis=-1)
     moves = allowed & inside & (er == 0) & obs["mask_er"][..., 0]
     return np.where(moves[..., None], target, obs["leader_cell"])

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.plan import planned_cells
-from rldc.envs.simulator import MOVES, Simulator
+from rldc.envs.simulator import STEPS, Simulator
 
 Obs = dict[str, np.ndarray]
 Rule = Callable[[Simulator, Obs, np.random.Generator], NDArray[np.int64]]
@@ -86,16 +86,17 @@ def lt_random(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.
 
 
 def _neighbour_demand(
-    sim: Simulator, cells: NDArray, side: int, per: int, demand: NDArray
+    sim: Simulator, cells: NDArray, side: int, per: int, demand: NDArray, n: int = 4
 ) -> NDArray:
     """Demand in each of the 4 neighbouring cells of a side x side lattice of blocks of per x per
-    small cells; demand is (B, Gc*Gc). Returns (B, A, 4)."""
+    small cells (and, with ``n`` = 5, the own cell: the stay action); demand is (B, Gc*Gc).
+    Returns (B, A, n)."""
     B = demand.shape[0]
     grid = demand.reshape(B, sim.Gc, sim.Gc)
     if per > 1:
         g = side * per
         grid = grid[:, :g, :g].reshape(B, side, per, side, per).sum(axis=(2, 4))
-    target = cells[:, :, None, :] + MOVES[None, None]
+    target = cells[:, :, None, :] + STEPS[None, None, :n]
     inside = ((target >= 0) & (target < side)).all(axis=-1)
     tx = np.clip(target[..., 0], 0, side - 1)
     ty = np.clip(target[..., 1], 0, side - 1)
@@ -104,11 +105,13 @@ def _neighbour_demand(
 
 
 def lt_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
-    """Move toward the neighbouring large grid with the most devices."""
+    """Move toward the neighbouring large grid with the most devices (or stay, with
+    ``leader_stay``, where its own grid has the most)."""
+    n = obs["mask_lt"].shape[-1]
     if sim.sc.flat:
-        score = _neighbour_demand(sim, obs["leader_cell"], sim.Gc, 1, obs["cell_devices"])
+        score = _neighbour_demand(sim, obs["leader_cell"], sim.Gc, 1, obs["cell_devices"], n)
     else:
-        score = _neighbour_demand(sim, obs["leader_cell"], sim.sc.G, sim.L, obs["cell_devices"])
+        score = _neighbour_demand(sim, obs["leader_cell"], sim.sc.G, sim.L, obs["cell_devices"], n)
     return _masked_argmax(score.astype(float), obs["mask_lt"], rng)
 
 
@@ -131,14 +134,16 @@ def ft_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.
     anticipating the leader's move: the cells scored are those around where the follower lands
     in the swarm's next large grid (``leader_next_cell``, set by the coordinator)."""
     _, cell = planned_cells(obs, sim.L, sim.sc.flat)
-    score = _neighbour_demand(sim, cell, sim.Gc, 1, obs["cell_devices"])
+    n = obs["mask_ft"].shape[-1]  # 4 moves, or 5 with follower_stay
+    score = _neighbour_demand(sim, cell, sim.Gc, 1, obs["cell_devices"], n)
     return _masked_argmax(score.astype(float), obs["mask_ft"], rng)
 
 
 def ft_myopic(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
     """The first-round greedy FT: scores the cells around the follower's current cell, blind
     to its leader's move (kept for comparison)."""
-    score = _neighbour_demand(sim, obs["follower_cell"], sim.Gc, 1, obs["cell_devices"])
+    n = obs["mask_ft"].shape[-1]
+    score = _neighbour_demand(sim, obs["follower_cell"], sim.Gc, 1, obs["cell_devices"], n)
     return _masked_argmax(score.astype(float), obs["mask_ft"], rng)
 
 

@@ -9,7 +9,8 @@ the mask, which ``raise`` would turn into errors).
 Spaces per agent:
   actions  ``flat``: ``Discrete(P + 4)`` (leader), ``Discrete(8 M)`` (follower), the encodings of
            ``rldc/envs/spaces.py``; ``factored``: ``MultiDiscrete([2, P, 4])`` (ER, AP, LT) and
-           ``MultiDiscrete([M, 4, 2])`` (DC, FT, TD).
+           ``MultiDiscrete([M, 4, 2])`` (DC, FT, TD). With ``leader_stay`` / ``follower_stay``
+           (D17) LT / FT have 5 choices: ``P + 5``, ``10 M``, ``[2, P, 5]``, ``[M, 5, 2]``.
   obs      a ``Dict``: ``printed``: the per-learner states as int64 boxes (below); ``features``:
            ``observation``, an unbounded float32 box (F_L or F_F entries, modes.py). Beside them
            ``action_mask``: ``flat``: the flat 0/1 mask (int8); ``factored``: a ``Tuple`` of one
@@ -150,17 +151,19 @@ class RLDCParallelEnv(ParallelEnv):
         return self._act_spaces[agent]
 
     def _decision_sizes(self, agent: str) -> dict[str, int]:
+        n = self.sim.sc.action_counts  # LT / FT: 4 moves, or 5 with a stay action (D17)
         if agent in self.leaders:
-            return {"er": 2, "ap": self.n_placements, "lt": 4}
-        return {"dc": self.sim.M, "ft": 4, "td": 2}
+            return {d: n[d] for d in ("er", "ap", "lt")}
+        return {d: n[d] for d in ("dc", "ft", "td")}
 
     def _action_space(self, agent: str) -> gymnasium.spaces.Space:
         if self.action_layout == "factored":
             sizes = list(self._decision_sizes(agent).values())
             return gymnasium.spaces.MultiDiscrete(np.array(sizes, dtype=np.int64))
+        n = self.sim.sc.action_counts
         if agent in self.leaders:
-            return gymnasium.spaces.Discrete(spaces.leader_action_count(self.n_placements))
-        return gymnasium.spaces.Discrete(spaces.follower_action_count(self.sim.M))
+            return gymnasium.spaces.Discrete(spaces.leader_action_count(self.n_placements, n["lt"]))
+        return gymnasium.spaces.Discrete(spaces.follower_action_count(self.sim.M, n["ft"]))
 
     def _observation_space(self, agent: str) -> gymnasium.spaces.Dict:
         sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
@@ -329,7 +332,7 @@ class RLDCParallelEnv(ParallelEnv):
         else:
             sim_actions = {
                 **spaces.decode_leader(a_L, self.n_placements),
-                **spaces.decode_follower(a_F),
+                **spaces.decode_follower(a_F, self.sim.sc.action_counts["ft"]),
             }
         if self.invalid == "raise":
             modes.check_valid(self._obs, sim_actions, self.leaders, self.followers)

@@ -55,6 +55,7 @@ from rldc import physics
 from rldc.scenario import Scenario
 
 MOVES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int64)  # +x, -x, +y, -y
+STEPS = np.concatenate([MOVES, [[0, 0]]])  # MOVES, then 4 = stay (leader_stay, follower_stay)
 ACTION_KEYS = {"er": "M", "ap": "M", "lt": "M", "dc": "N", "ft": "N", "td": "N"}
 
 IntArray = NDArray[np.int64]
@@ -106,9 +107,10 @@ class Simulator:
         A = M + N
         self._b = np.arange(batch_size)[:, None]  # batch index for fancy indexing (B, 1)
         self._neighbours: dict[int, IntArray] = {}
-        self._action_n = {
-            "er": 2, "ap": math.comb(sc.C, sc.S_L), "lt": 4, "dc": self.M, "ft": 4, "td": 2
-        }  # fmt: skip
+        self._action_n = sc.action_counts  # the one place: Scenario.action_counts
+        # Width of the (B, A, W) move caches: 4 moves, plus 4 = stay when either role has it (D17).
+        self._W = 5 if sc.leader_stay or sc.follower_stay else 4
+        self._stay = self._W == 5
         self._action_shapes = [(k, (batch_size, getattr(self, w))) for k, w in ACTION_KEYS.items()]
         self._pack_shapes = [(batch_size, getattr(self, ACTION_KEYS[k])) for k in _PACK]
         self._pack_sizes = np.concatenate(
@@ -152,7 +154,7 @@ class Simulator:
         self._build_tables()
         # Flat-index bases: row (b, agent) of a C-contiguous (B, X, k) array starts at
         # (b * X + agent) * k.
-        self._iaA = (self._b * A + np.arange(A)[None]) * 4  # into (B, A, 4)
+        self._iaA = (self._b * A + np.arange(A)[None]) * self._W  # into (B, A, W)
         self._iaNM = (self._b * N + self._iN) * M  # into (B, N, M)
         self._bM = self._b * M
         self._arM3 = np.arange(M)[None, :, None]
@@ -228,6 +230,14 @@ class Simulator:
         self._fepro_tab = physics.propulsion_energy(
             self._fdist_tab, self._fthov_tab, self.P_fly, self.P_hover, sc.v
         )
+        if self._stay:  # move 4 = stay: no neighbour (the sentinel), so it never "moves"
+            self._nb_all = np.concatenate(
+                [self._nb_all, np.full((len(self._nb_all), 1), -1, dtype=np.int64)], axis=1
+            )
+            stay_rows = np.array([sc.leader_stay] * M + [sc.follower_stay] * N)
+            self._stay_col = np.zeros((1, M + N, 5), dtype=bool)
+            self._stay_col[0, :, 4] = stay_rows  # stay is always allowed to those who have it
+            self._nostay = ~stay_rows[None, :, None]  # stuck without stay: all-true mask (D4)
         # Templates copied each slot (np.ones/np.full cost more than a copy). Rows of the flat
         # (B, X) maps are X apart; a neighbour key -1 plus a row offset lands on a sentinel.
         n_keys = len(self._nb_all)
@@ -427,9 +437,12 @@ class Simulator:
         self._nbr = self._nb_all.take(key, axis=0)  # (B, A, 4) neighbour keys, -1 off the lattice
         if self._absent_L:  # absent leaders are stuck: they stay, whatever LT says (D4)
             self._nbr[:, :M] = -1
-        self._raw, mask = self._move_mask(free, self._nbr)  # (B, A, 4)
+        self._raw, mask = self._move_mask(free, self._nbr)  # (B, A, W)
         lt, ft = mask[:, :M], mask[:, M:]
-        if B > 1:  # publish C-contiguous masks
+        if self._stay:  # publish each decision's own width (4 or 5), C-contiguous
+            lt = lt[..., : self._action_n["lt"]].copy()
+            ft = ft[..., : self._action_n["ft"]].copy()
+        elif B > 1:  # publish C-contiguous masks
             lt, ft = lt.copy(), ft.copy()
         if self.sc.flat or self._no_dele:  # no clustering: staying is the only DC
             dc = np.zeros((B, N, M), dtype=bool)
@@ -457,7 +470,8 @@ class Simulator:
         }
 
     def _neighbour_table(self, side: int) -> IntArray:
-        """(side*side, 4) flat index of each cell's neighbour per move, or -1 off the lattice."""
+        """(side*side, 4) flat index of each cell's neighbour per move, or -1 off the lattice
+        (``_nb_all`` gets a fifth column of -1 for the stay action, D17)."""
         nb = self._neighbours.get(side)
         if nb is None:
             xy = _cell_xy(side)
@@ -476,6 +490,11 @@ class Simulator:
         false.
         """
         raw = free[nb if self.B == 1 else nb + self._boff_free[..., None]]
+        if self._stay:  # (B, A, 5): column 4 (stay) is raw-false (no move) and always published
+            stuck = ~raw[..., :4].any(axis=-1, keepdims=True) & self._nostay
+            # (stuck agents without stay also get column 4 internally; their decision's published
+            # mask has 4 columns and the action 4 is outside its space)
+            return raw, raw | stuck | self._stay_col
         stuck = raw.view(np.uint32) == self._k.u32_zero  # (B, A, 1): an agent's 4 moves as a word
         return raw, raw | stuck
 
@@ -578,7 +597,7 @@ class Simulator:
         ret = bool(eps.any())  # returns are rare: without one the where(eps, ...) are skipped
         n_forced = forced.sum(axis=1) if ret else self._zeros_B.copy()  # forced implies eps
 
-        # --- LT, FT: moves. One flat (agent, move) index reads the (B, A, 4) caches.
+        # --- LT, FT: moves. One flat (agent, move) index reads the (B, A, W) caches.
         i = self._iaA + a_mv
         ok = self._mask.ravel()[i]  # allowed by the mask (refusals are counted from ok)
         move = self._raw.ravel()[i]  # legal, free, not stuck: it happens unless contested
@@ -646,6 +665,13 @@ class Simulator:
             "executed_dc": (a_dc == leader_of) | switch,  # stayed, or switched as chosen
             "executed_ft": move[:, M:].copy(),  # moved as chosen inside the swarm
         }
+        if self._stay:  # D17: a chosen "stay" is executed unless returning / switching
+            stayed = a_mv == 4
+            if sc.leader_stay:
+                executed["executed_lt"] |= stayed[:, :M] > eps
+            if sc.follower_stay:
+                tried = stayed[:, M:] if sc.flat else stayed[:, M:] > attempt
+                executed["executed_ft"] |= tried
         k = self._k
         refused = k.A - ok.sum(axis=1)
         if ret:

@@ -1,11 +1,13 @@
 """Flat per-agent action and observation encodings shared by the PettingZoo and TorchRL faces.
 
-A leader's flat action is one of ``P + 4`` (P = C(C, S_L) placements):
+A leader's flat action is one of ``P + n_lt`` (P = C(C, S_L) placements, n_lt = 4 moves, or 5
+with ``leader_stay``; ``Scenario.action_counts``):
   ``a < P``   return to the depot this slot and install placement ``a`` (ER = 1, AP = a);
   ``a >= P``  stay in service and move in direction ``a - P`` (ER = 0, LT = a - P;
-              0:+x 1:-x 2:+y 3:-y).
-A follower's flat action is one of ``8 M``: ``a = dc * 8 + ft * 2 + td`` (DC = leader to follow,
-FT = move inside the swarm, ignored on a switch, TD = delegate or not).
+              0:+x 1:-x 2:+y 3:-y, 4: stay).
+A follower's flat action is one of ``2 n_ft M`` (n_ft = 4, or 5 with ``follower_stay``):
+``a = dc * 2 n_ft + ft * 2 + td`` (DC = leader to follow, FT = move inside the swarm, ignored on
+a switch, TD = delegate or not).
 
 Per-agent observations are the paper's per-learner states (section III), as integer vectors:
   leader  ``er``: energy levels of all leaders (M,); ``ap``: placement indices of all leaders (M,);
@@ -20,17 +22,17 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-FT_TD = 8  # follower actions per DC choice: 4 moves x 2 delegation choices
+FT_TD = 8  # follower actions per DC choice: 4 moves x 2 delegation choices (no stay action)
 
 
-def leader_action_count(n_placements: int) -> int:
-    """Size of a leader's flat action space."""
-    return n_placements + 4
+def leader_action_count(n_placements: int, n_lt: int = 4) -> int:
+    """Size of a leader's flat action space (``n_lt`` LT choices)."""
+    return n_placements + n_lt
 
 
-def follower_action_count(M: int) -> int:
-    """Size of a follower's flat action space."""
-    return FT_TD * M
+def follower_action_count(M: int, n_ft: int = 4) -> int:
+    """Size of a follower's flat action space (``n_ft`` FT choices)."""
+    return 2 * n_ft * M
 
 
 def decode_leader(flat: NDArray[np.int64], n_placements: int) -> dict[str, NDArray[np.int64]]:
@@ -49,31 +51,33 @@ def encode_leader(er: NDArray, ap: NDArray, lt: NDArray, n_placements: int) -> N
     return np.where(np.asarray(er) == 1, ap, n_placements + np.asarray(lt)).astype(np.int64)
 
 
-def decode_follower(flat: NDArray[np.int64]) -> dict[str, NDArray[np.int64]]:
+def decode_follower(flat: NDArray[np.int64], n_ft: int = 4) -> dict[str, NDArray[np.int64]]:
     """Flat follower actions (..., N) -> DC, FT, TD arrays of the same shape."""
     flat = np.asarray(flat, dtype=np.int64)
-    return {"dc": flat // FT_TD, "ft": (flat % FT_TD) // 2, "td": flat % 2}
+    per = 2 * n_ft
+    return {"dc": flat // per, "ft": (flat % per) // 2, "td": flat % 2}
 
 
-def encode_follower(dc: NDArray, ft: NDArray, td: NDArray) -> NDArray[np.int64]:
+def encode_follower(dc: NDArray, ft: NDArray, td: NDArray, n_ft: int = 4) -> NDArray[np.int64]:
     """Inverse of ``decode_follower``."""
-    return (np.asarray(dc) * FT_TD + np.asarray(ft) * 2 + np.asarray(td)).astype(np.int64)
+    return (np.asarray(dc) * 2 * n_ft + np.asarray(ft) * 2 + np.asarray(td)).astype(np.int64)
 
 
 def leader_mask(obs: dict[str, NDArray]) -> NDArray[np.bool_]:
-    """(B, M, P + 4) flat leader mask from the simulator's per-decision masks."""
+    """(B, M, P + n_lt) flat leader mask from the simulator's per-decision masks."""
     er, ap, lt = obs["mask_er"], obs["mask_ap"], obs["mask_lt"]
     return np.concatenate([ap & er[..., 1:2], lt & er[..., 0:1]], axis=-1)
 
 
 def follower_mask(obs: dict[str, NDArray]) -> NDArray[np.bool_]:
-    """(B, N, 8 M) flat follower mask: DC allowed, and FT allowed unless the DC choice switches."""
+    """(B, N, 2 n_ft M) flat follower mask: DC allowed, and FT allowed unless the DC choice
+    switches (n_ft: the width of ``mask_ft``)."""
     dc, ft, td = obs["mask_dc"], obs["mask_ft"], obs["mask_td"]
     B, N, M = dc.shape
     switch = np.arange(M)[None, None, :] != obs["leader_of"][..., None]  # (B, N, M)
-    ft_any = ft[:, :, None, :] | switch[..., None]  # (B, N, M, 4)
+    ft_any = ft[:, :, None, :] | switch[..., None]  # (B, N, M, n_ft)
     full = dc[..., None, None] & ft_any[..., None] & td[:, :, None, None, :]
-    return full.reshape(B, N, M * FT_TD)
+    return full.reshape(B, N, M * 2 * ft.shape[-1])
 
 
 def leader_observations(obs: dict[str, NDArray]) -> dict[str, NDArray[np.int64]]:

@@ -107,15 +107,15 @@ class RLDCTorchEnv(EnvBase):
         sc, M, N = self.sim.sc, self.sim.M, self.sim.N
         self.scenario = sc
         self.n_placements = len(self.sim.placements)
-        self.n_leader_actions = spaces.leader_action_count(self.n_placements)
-        self.n_follower_actions = spaces.follower_action_count(M)
+        #: decision -> number of choices (factored layout); LT / FT have 5 with a stay (D17)
+        self.n_choices = dict(sc.action_counts)
+        self.n_leader_actions = spaces.leader_action_count(self.n_placements, self.n_choices["lt"])
+        self.n_follower_actions = spaces.follower_action_count(M, self.n_choices["ft"])
         self.group_map = {
             "leader": [f"leader_{i}" for i in range(M)],
             "follower": [f"follower_{i}" for i in range(N)],
         }
         self.n_agents = {"leader": M, "follower": N}
-        #: decision -> number of choices (factored layout)
-        self.n_choices = {"er": 2, "ap": self.n_placements, "lt": 4, "dc": M, "ft": 4, "td": 2}
         self._features = modes.Features(self.sim) if obs == "features" else None
         self._decision_rewards = (
             modes.DecisionRewards(self.sim, rewards) if reward == "decisions" else None
@@ -302,7 +302,10 @@ class RLDCTorchEnv(EnvBase):
                             ("follower", a_F, self.n_follower_actions)):  # fmt: skip
                 if a.size and (a.min() < 0 or a.max() >= n):
                     raise ValueError(f"({g!r}, 'action') outside its space [0, {n - 1}]")
-            return {**spaces.decode_leader(a_L, self.n_placements), **spaces.decode_follower(a_F)}
+            return {
+                **spaces.decode_leader(a_L, self.n_placements),
+                **spaces.decode_follower(a_F, self.n_choices["ft"]),
+            }
         out = {}
         for g in GROUPS:
             for d in DECISIONS[g]:
