@@ -29,6 +29,16 @@ IQL_VARIANTS = {
 }
 
 
+# rldc's own arms at the same budget: the default DQN, the best configuration of
+# docs/comparison.md (scripts/comparison.sh's BEST) and the greedy heuristic.
+RLDC_ARMS = (
+    ("rldc DQN", ["learner=dqn"]),
+    ("rldc DQN best", ["learner=dqn", "rewards=aligned", "learner.guide=1.0",
+                       "learner.epsilon_start=0.3", "learner.sigma=0.5", "learner.dueling=true"]),
+    ("greedy", ["algo=greedy"]),
+)  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=100)
@@ -50,7 +60,7 @@ def main() -> None:
             ]  # fmt: skip
             rows.setdefault(label, []).append(train(config(ov))["eval_ee_mean"])
             print(label, seed, rows[label][-1], flush=True)
-        for label, extra in (("rldc DQN", ["learner=dqn"]), ("greedy", ["algo=greedy"])):
+        for label, extra in RLDC_ARMS:
             run = out / f"{label.replace(' ', '_')}_{seed}"
             cmd = [
                 sys.executable, "-m", "rldc.train", *extra, f"seed={seed}",
