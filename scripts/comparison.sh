@@ -28,7 +28,7 @@ if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
   python scripts/learning_curves.py --out docs/figures/learning_paper --title "paper scale (M=3, N=9, K=500)" \
     --series "deep RLDC best (aligned)=$S/cmp_paper_best/*" \
-    --series "deep RLDC, rewards=paper=$S/cmp_paper_dqn_paper/*" \
+    --series "deep RLDC, paper rewards=$S/cmp_paper_dqn_paper/*" \
     --series "tabular, printed states=$S/cmp_paper_tabular/*state-printed*" \
     --series "tabular, local states=$S/cmp_paper_tabular/*state-local*" \
     --line "greedy=$S/cmp_paper_greedy/*"

@@ -76,7 +76,8 @@ def main() -> None:
     for spec in args.line:
         label, pattern = _split(spec)
         runs = _runs(pattern)
-        est = mean_ci(r["eval_ee_mean"] for r in runs)
+        # A fixed policy has no training seed to vary: one run's interval is over its episodes.
+        est = mean_ci(runs[0]["eval_ee"] if len(runs) == 1 else [r["eval_ee_mean"] for r in runs])
         lines[label] = (est, runs)
         ax.axhline(est.mean, ls="--", color="k", lw=1)
         ax.text(0, est.mean, f" {label} {est.mean:.0f}", va="bottom", fontsize=8)
@@ -116,8 +117,9 @@ def main() -> None:
         "|---|---|---|---|---|---|",
         *rows,
     ]
-    for label, (est, _) in lines.items():
-        md.append(f"| {label} (fixed policy) | {est.fmt()} | - | - | - | - |")
+    for label, (est, fixed) in lines.items():
+        over = "evaluation episodes" if len(fixed) == 1 else "runs"
+        md.append(f"| {label} (fixed policy; interval over {over}) | {est.fmt()} | - | - | - | - |")
     out.with_suffix(".md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
 
