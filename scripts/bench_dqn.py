@@ -63,7 +63,7 @@ def _batch(g: torch.Generator, n: int, obs_dim: int, n_actions: int, device: tor
         "reward": torch.randn(n, generator=g),
         "next_obs": torch.randn(n, obs_dim, generator=g),
         "next_mask": mask,
-        "done": torch.rand(n, generator=g) < 0.1,
+        "discount": 0.9 * (torch.rand(n, generator=g) >= 0.1).float(),  # 0: a terminal
     }
     return {k: v.to(device) for k, v in b.items()}
 
@@ -78,7 +78,9 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--rows", type=int, default=64, help="transitions per store call")
     p.add_argument("--buffer", type=int, default=100_000)
-    p.add_argument("--utd", type=float, default=0.25)
+    p.add_argument(
+        "--replay-ratio", type=float, default=1.0, help="gradient samples per stored transition"
+    )
     p.add_argument("--rounds", type=int, default=7)
     p.add_argument("--iters", type=int, default=50, help="calls per round (x4 for cheap ops)")
     a = p.parse_args()
@@ -93,7 +95,7 @@ def main() -> None:
     # ------------------------------------------------------------------ update step
     base = {"hidden": hidden, "batch_size": B, "buffer_size": a.buffer, "warmup": B}
     head = DQNHead(D, A, DQNConfig(**base), device=dev, seed=0)
-    head.store(**_batch(g, 4 * B, D, A, dev))
+    head.store(*_as_store(_batch(g, 4 * B, D, A, dev)))
     batch = head._replay.sample(B)
     ref_fn = torchrl_reference_loss(head)
     diff = abs(ref_fn(batch).item() - _hand_loss(head, batch).item())
@@ -104,7 +106,7 @@ def main() -> None:
         warnings.simplefilter("ignore")
         soft = SoftUpdate(loss_mod, tau=head.cfg.target_tau)
     opt = torch.optim.Adam(loss_mod.parameters(), lr=head.cfg.lr)
-    term = (batch["done"] | ~batch["next_mask"].any(1)).unsqueeze(1)
+    term = ((batch["discount"] == 0) | ~batch["next_mask"].any(1)).unsqueeze(1)
     td = TensorDict(
         {
             "obs": batch["obs"],
@@ -180,7 +182,9 @@ def main() -> None:
 
     # ------------------------------------------------------------------ head cycle
     cyc_heads = {
-        name: DQNHead(D, A, DQNConfig(**{**base, "utd": a.utd, "replay": rep}), device=dev)
+        name: DQNHead(
+            D, A, DQNConfig(**{**base, "replay_ratio": a.replay_ratio, "replay": rep}), device=dev
+        )
         for name, rep in (("trl", "torchrl"), ("hand", "ring"))
     }
 
@@ -188,13 +192,13 @@ def main() -> None:
         it = iter(range(10**12))
 
         def f() -> None:
-            h.store(**data[next(it) % 16])
+            h.store(*_as_store(data[next(it) % 16]))
             h.update()
 
         return f
 
     r = _compare({k: head_cycle(h) for k, h in cyc_heads.items()}, 4 * a.iters, a.rounds, dev)
-    rows.append((f"head store+update (utd {a.utd})", r["trl"], r["hand"]))
+    rows.append((f"head store+update (replay ratio {a.replay_ratio})", r["trl"], r["hand"]))
 
     # ------------------------------------------------------------------ report
     print(
@@ -213,8 +217,14 @@ def main() -> None:
     )
 
 
+def _as_store(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+    """A raw batch as DQNHead.store's positional arguments (done where the discount is 0)."""
+    return b["obs"], b["action"], b["reward"], b["next_obs"], b["next_mask"], b["discount"] == 0
+
+
 def _hand_loss(head: DQNHead, b: dict[str, torch.Tensor]) -> torch.Tensor:
-    y = head.td_target(b["reward"], b["next_obs"], b["next_mask"], b["done"])
+    discount = (b["discount"] > 0).float() * head.cfg.gamma  # one-slot transitions
+    y = head.td_target(b["reward"], b["next_obs"], b["next_mask"], discount)
     with torch.no_grad():
         q = head.net(b["obs"]).gather(1, b["action"][:, None]).squeeze(1)
     return torch.nn.functional.huber_loss(q, y, delta=head.cfg.huber_delta)

@@ -19,7 +19,8 @@ Targets on the 2-core dev machine: tabular >= 2000 slots/s (paper), DQN >= 1000 
 
 The ratio column is against the bare simulator at the same scale and B, measured in this run.
 Learner settings are the config defaults (rldc/conf/learner/*.yaml): DQN hidden (256, 256), batch
-256, utd 0.25 gradient steps per head per slot, warmup 1000, epsilon 0.1 here.
+256, replay ratio 4 (gradient samples per stored transition, per head), warmup 1000, epsilon 0.1
+here.
 
 Usage: python scripts/bench_train.py [--batch 16,32] [--tab-batch 1,16] [--threads 1]
        [--scales paper,large,xlarge] [--slots 60] [--warm 40] [--buffer 100000] [--device cpu]
@@ -68,10 +69,10 @@ def _case(kind: str, scale: str, args: argparse.Namespace) -> dict:
             lr["buffer_size"] = args.buffer
             lr["warmup"] = min(lr["warmup"], args.buffer)
         factory = make_learner_factory({"learner": lr, "seed": 0}, rng, args.device)
-        extra = {"state_fn": factory.state_fn} if hasattr(factory, "state_fn") else {}
         coord = Coordinator(
-            sim, {d: "learn" for d in DECISIONS}, factory, rng=np.random.default_rng(1), **extra
-        )
+            sim, {d: "learn" for d in DECISIONS}, factory, rng=np.random.default_rng(1),
+            state_fn=factory.state_fn,
+        )  # fmt: skip
     state = {"obs": sim.reset(seed=0), "episode": 0}
     if coord is not None:
         coord.reset()

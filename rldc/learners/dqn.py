@@ -23,8 +23,8 @@ development machine (torch 2.13, torchrl 0.14.1, obs_dim 32, 16 actions, hidden 
   hand-written preallocated torch ring buffer: 0.029 ms per 64-row store and 0.087 ms per
   256-sample, against 0.187 ms and 0.172 ms for torchrl's ``TensorDictReplayBuffer`` over
   ``LazyTensorStorage`` (x6.5 [6-10] and x2.0 [2.0-2.7], mostly TensorDict bookkeeping); a whole
-  ``store`` + ``update`` cycle at utd 0.25 costs 0.67 ms with the ring and 1.12 ms with torchrl
-  (x1.7 [1.5-1.7]). ``replay="torchrl"`` keeps the torchrl buffer (``RandomSampler``,
+  ``store`` + ``update`` cycle at 0.25 steps per store costs 0.67 ms with the ring and 1.12 ms with
+  torchrl (x1.7 [1.5-1.7]). ``replay="torchrl"`` keeps the torchrl buffer (``RandomSampler``,
   ``RoundRobinWriter``) and is the only backend offering ``storage="memmap"``
   (``LazyMemmapStorage``: host memory-mapped files, for buffers too large for RAM/GPU memory).
 
