@@ -909,7 +909,9 @@ class DeviationLearner:
         out[:, self.agent] = explore[:, self.agent]
         return out
 
-    def update(self, state, action, reward, next_state, next_mask, active, done) -> dict:
+    def update(
+        self, state, action, reward, next_state, next_mask, active, done, steps=None
+    ) -> dict:
         if self.agent is None:
             return {}
         i = self.agent
@@ -920,7 +922,7 @@ class DeviationLearner:
             self.reward_sum += float(np.asarray(reward)[:, i][act[:, i]].sum())
             self.active_slots += int(mine.sum())
             if self.learning:
-                self.inner.update(state, action, reward, next_state, next_mask, mine, done)
+                self.inner.update(state, action, reward, next_state, next_mask, mine, done, steps)
         return {}
 
     def size(self) -> int:
