@@ -395,3 +395,28 @@ def test_record_scalars_recomputed_per_environment() -> None:
     assert ep["record/captured_per_server"] == pytest.approx(ep["record/captured"] / sim.N)
     cap = ep["record/captured"]
     assert ep["record/share_computed"] == pytest.approx(ep["record/computed_tasks"] / cap)
+
+
+def test_guide_replaces_learned_actions_by_the_rule_and_evaluation_ignores_it() -> None:
+    from rldc.algos.coordinator import GUIDE_RULES
+    from rldc.experiment import guide_at
+
+    sim = tiny_sim()
+    obs = sim.reset(seed=1)
+    coord, spies = spy_coordinator(sim)
+    coord.reset()
+    rule_rng = np.random.default_rng(0)
+    coord.rng = np.random.default_rng(0)
+    guided, _ = coord.act(obs, 0.0, guide=1.0)
+    # with guide 1 every learned decision is the greedy rule's action (rules drawn in order)
+    for d in ("er", "ap", "lt"):
+        want = RULES[d][GUIDE_RULES[d]](sim, obs, rule_rng)
+        rule_rng.random(want.shape)  # the guide's own draw
+        np.testing.assert_array_equal(guided[d], want, err_msg=d)
+    coord.rng = np.random.default_rng(0)
+    plain, _ = coord.act(obs, 0.0, guide=0.0)
+    for d in DECISIONS:  # guide 0: the learner's own (the spy's first valid action)
+        np.testing.assert_array_equal(plain[d], spies[d].acts[-1]["action"], err_msg=d)
+    lr = {"guide": 1.0, "epsilon_decay": 0.5}
+    assert guide_at(lr, 0, 100) == 1.0 and guide_at(lr, 25, 100) == 0.5
+    assert guide_at(lr, 50, 100) == 0.0 and guide_at({**lr, "guide": 0.0}, 0, 100) == 0.0
