@@ -6,6 +6,8 @@ r^AP in tasks (bits / kappa).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -114,15 +116,13 @@ def reward_td(rec: dict[str, np.ndarray], sc: Scenario, mode: str = "swarm") -> 
         own_eL = np.einsum("bmn,bm->bn", delta, e_L)
         tx = sc.p_F * rec["t_dele"].sum(axis=2)
         return _ratio(task_F + own_L, tx + e_F + own_eL)
-    if mode in ("follower", "team"):
-        return follower_efficiency(rec, sc) if mode == "follower" else team(rec, task_F.shape[1])
     if mode == "printed":
         # term[b,m,n,c] = (Task_F + d Task_L) / (p_F T_dele + xi f^2 Task_F + d xi f^2 Task_L)
         tx = sc.p_F * delta[..., None] * rec["t_dele"][:, None, :, :]  # (B, M, N, C)
         num = task_F[:, None, :, None] + (delta * task_L[:, :, None])[..., None]
         den = tx + e_F[:, None, :, None] + (delta * e_L[:, :, None])[..., None]
         return _ratio(num, den).sum(axis=(1, 3))
-    raise ValueError(f"rewards.td={mode!r}: must be one of {TD_MODES}")
+    raise ValueError(f"rewards.td={mode!r}: eq. (22) is read as 'swarm' or 'printed'")
 
 
 def decision_rewards(
@@ -133,28 +133,28 @@ def decision_rewards(
     ``ap`` holds the AP bookkeeping (its own mode) and is advanced by one slot.
     """
     M, N = rec["task_L"].shape[1], rec["task_F"].shape[1]
-    swarm = swarm_efficiency(rec, sc) if "swarm" in (modes["er"], modes["lt"]) else None
-    uses_foll = "follower" in (modes["dc"], modes["ft"], modes["td"])
-    foll = follower_efficiency(rec, sc) if uses_foll else None
-
-    def leader(mode: str, printed: Float | None) -> Float:
-        return {"printed": printed, "swarm": swarm}.get(mode, team(rec, M))  # type: ignore[return-value]
-
-    out = {
-        "er": leader(modes["er"], reward_er(rec) if modes["er"] == "printed" else None),
-        "ap": ap.observe(rec),
-        "lt": leader(modes["lt"], reward_lt(rec) if modes["lt"] == "printed" else None),
-        "dc": foll if modes["dc"] == "follower" else team(rec, N),
-        "ft": (
-            reward_ft(rec, sc)
-            if modes["ft"] == "printed"
-            else foll
-            if modes["ft"] == "follower"
-            else team(rec, N)
-        ),  # fmt: skip
-        "td": foll if modes["td"] == "follower" else reward_td(rec, sc, modes["td"]),
+    leader_swarm = "swarm" in (modes["er"], modes["lt"])  # TD's 'swarm' is eq. (22)'s reading
+    shared = {  # computed once, whichever decisions read them
+        "swarm": swarm_efficiency(rec, sc) if leader_swarm else None,
+        "follower": follower_efficiency(rec, sc) if "follower" in modes.values() else None,
     }
-    return out  # type: ignore[return-value]
+    printed: dict[str, Callable[[], Float]] = {  # each decision's reward as printed
+        "er": lambda: reward_er(rec),
+        "lt": lambda: reward_lt(rec),
+        "dc": lambda: reward_dc(rec, N),
+        "ft": lambda: reward_ft(rec, sc),
+        "td": lambda: reward_td(rec, sc, modes["td"]),  # 'swarm' or 'printed' reading
+    }
+    out: dict[str, Float] = {"ap": ap.observe(rec)}
+    for d, own in printed.items():
+        mode = modes[d]
+        if mode == "team":
+            out[d] = team(rec, M if d in ("er", "lt") else N)
+        elif mode == "follower" or (mode == "swarm" and d in ("er", "lt")):
+            out[d] = shared[mode]  # type: ignore[assignment]
+        else:
+            out[d] = own()
+    return out
 
 
 def check_modes(modes: dict[str, str]) -> None:

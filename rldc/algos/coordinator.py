@@ -85,12 +85,8 @@ LearnerFactory = Callable[[Decision, Simulator], Learner]
 # The greedy heuristic (algo=greedy) as the default guide of heuristic-guided exploration.
 GUIDE_RULES = {"er": "threshold", "ap": "popularity", "lt": "greedy", "dc": "stay",
                "ft": "greedy", "td": "greedy"}  # fmt: skip
+# state_fn(obs, sim, role) -> {decision: (B, n_agents, d)} of that role's decisions
 StateFn = Callable[..., dict[str, NDArray]]
-
-
-def _role_states(fn: StateFn, obs: dict[str, np.ndarray], sim: Simulator, role: str) -> dict:
-    """A state function's states of one role's decisions (``fn(obs, sim, role)``)."""
-    return fn(obs, sim, role)
 
 
 class Coordinator:
@@ -186,7 +182,7 @@ class Coordinator:
             return {}
         if self._cache is not None and self._cache[0] is obs:
             return self._cache[1]
-        states = _role_states(self.state_fn, obs, self.sim, "leader")
+        states = self.state_fn(obs, self.sim, "leader")
         for arr in states.values():
             arr.setflags(write=False)  # handed to several learners and slots: immutable
         self._cache = (obs, states)
@@ -195,7 +191,7 @@ class Coordinator:
     def _follower_states(self, pobs: dict[str, np.ndarray]) -> dict[str, NDArray]:
         if not any(d in self.learners for d in FOLLOWER_DECISIONS):
             return {}
-        states = _role_states(self.state_fn, pobs, self.sim, "follower")
+        states = self.state_fn(pobs, self.sim, "follower")
         for arr in states.values():
             arr.setflags(write=False)
         return states
