@@ -85,6 +85,20 @@ def check_option(name: str, value: Any, allowed: tuple[str, ...]) -> str:
     return value
 
 
+def check_face_options(
+    obs: Any, reward: Any, actions: Any, invalid: Any, rewards: Any
+) -> tuple[str, str, str, str, str]:
+    """The five face options, each checked against its allowed values (one clear error)."""
+    reward_group(rewards)
+    return (
+        check_option("obs", obs, OBS_MODES),
+        check_option("reward", reward, REWARD_MODES),
+        check_option("actions", actions, ACTION_LAYOUTS),
+        check_option("invalid", invalid, INVALID_MODES),
+        rewards,
+    )
+
+
 def reward_group(name: str) -> dict[str, str]:
     """Keyword arguments of the per-decision reward functions of group ``name``."""
     check_option("rewards", name, tuple(REWARD_GROUPS))

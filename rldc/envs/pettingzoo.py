@@ -97,12 +97,9 @@ class RLDCParallelEnv(ParallelEnv):
         invalid: str = "refuse",
         rewards: str = "paper",
     ):
-        self.obs_mode = modes.check_option("obs", obs, modes.OBS_MODES)
-        self.reward_mode = modes.check_option("reward", reward, modes.REWARD_MODES)
-        self.action_layout = modes.check_option("actions", actions, modes.ACTION_LAYOUTS)
-        self.invalid = modes.check_option("invalid", invalid, modes.INVALID_MODES)
-        modes.reward_group(rewards)
-        self.rewards_group = rewards
+        self.obs_mode, self.reward_mode, self.action_layout, self.invalid, self.rewards_group = (
+            modes.check_face_options(obs, reward, actions, invalid, rewards)
+        )
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r}: must be None or one of {RENDER_MODES}")
         self.render_mode = render_mode

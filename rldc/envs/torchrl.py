@@ -91,12 +91,9 @@ class RLDCTorchEnv(EnvBase):
         invalid: str = "raise",
         rewards: str = "paper",
     ):
-        self.obs_mode = modes.check_option("obs", obs, modes.OBS_MODES)
-        self.reward_mode = modes.check_option("reward", reward, modes.REWARD_MODES)
-        self.action_layout = modes.check_option("actions", actions, modes.ACTION_LAYOUTS)
-        self.invalid = modes.check_option("invalid", invalid, modes.INVALID_MODES)
-        modes.reward_group(rewards)
-        self.rewards_group = rewards
+        self.obs_mode, self.reward_mode, self.action_layout, self.invalid, self.rewards_group = (
+            modes.check_face_options(obs, reward, actions, invalid, rewards)
+        )
         self.unbatched = batch_size is None or batch_size == ()
         self.sim = Simulator(scenario, batch_size=1 if self.unbatched else batch_size, seed=seed)
         if seed is not None:  # the first reset() draws the episode Simulator(seed) starts with
