@@ -16,7 +16,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -333,12 +333,8 @@ def _task(cfg: DictConfig) -> float | None:
             file=sys.stderr,
         )
         sys.exit(130)
-    except ConfigError as err:
-        print(f"rldc-train: config error: {err}", file=sys.stderr)
-        sys.exit(2)
-    except (RunError, CheckpointError) as err:
-        print(f"rldc-train: {err}", file=sys.stderr)
-        sys.exit(2)
+    except (ConfigError, RunError, CheckpointError) as err:
+        _refuse(err)
     except OSError as err:
         print(f"rldc-train: {os_error_line(err)}", file=sys.stderr)
         sys.exit(1)
@@ -349,6 +345,13 @@ def _task(cfg: DictConfig) -> float | None:
     )  # fmt: skip
     log.info("continue: %s | evaluate: %s", resume_command(_shown(out)), eval_command(_shown(out)))
     return summary["eval_ee_mean"]
+
+
+def _refuse(err: Exception) -> NoReturn:
+    """A bad config or a run that cannot start: one line on stderr, exit status 2."""
+    kind = "config error: " if isinstance(err, ConfigError) else ""
+    print(f"rldc-train: {kind}{err}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _report_sweep(sweep_dir: Path, n_jobs: int, since: float) -> int:
@@ -383,12 +386,8 @@ def main(argv: list[str] | None = None) -> None:
                 sweep = preflight_sweep(overrides)
             else:
                 extra = preflight_run(overrides)
-        except ConfigError as err:
-            print(f"rldc-train: config error: {err}", file=sys.stderr)
-            sys.exit(2)
-        except (RunError, CheckpointError) as err:
-            print(f"rldc-train: {err}", file=sys.stderr)
-            sys.exit(2)
+        except (ConfigError, RunError, CheckpointError) as err:
+            _refuse(err)
     sys.argv = [prog, *args, *extra]
     t0 = time.time()
     _task()
