@@ -420,3 +420,14 @@ def test_guide_replaces_learned_actions_by_the_rule_and_evaluation_ignores_it() 
     lr = {"guide": 1.0, "epsilon_decay": 0.5}
     assert guide_at(lr, 0, 100) == 1.0 and guide_at(lr, 25, 100) == 0.5
     assert guide_at(lr, 50, 100) == 0.0 and guide_at({**lr, "guide": 0.0}, 0, 100) == 0.0
+
+
+def test_the_guide_is_the_greedy_algorithm() -> None:
+    """GUIDE_RULES (the guide and scripts/swap_decisions.py's 'greedy') is algo=greedy."""
+    from omegaconf import OmegaConf
+
+    from rldc.algos.coordinator import GUIDE_RULES
+    from rldc.train import CONFIG_DIR
+
+    greedy = OmegaConf.load(Path(CONFIG_DIR) / "algo" / "greedy.yaml")
+    assert GUIDE_RULES == {d: greedy[d] for d in DECISIONS}
