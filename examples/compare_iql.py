@@ -63,7 +63,7 @@ def main() -> None:
         for label, extra in RLDC_ARMS:
             run = out / f"{label.replace(' ', '_')}_{seed}"
             cmd = [
-                sys.executable, "-m", "rldc.train", *extra, f"seed={seed}",
+                sys.executable, "-m", "rldc.cli.train", *extra, f"seed={seed}",
                 f"train.episodes={args.episodes}", f"train.slots={args.slots}",
                 f"eval.episodes={args.eval}", f"eval.every={args.episodes}",
                 "tensorboard=false", "progress=off", f"hydra.run.dir={run}",

@@ -36,9 +36,9 @@ from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
 from torchrl.objectives import DQNLoss, SoftUpdate, ValueEstimators
 
 from rldc.envs.torchrl import DECISIONS, GROUPS, RLDCTorchEnv
-from rldc.experiment import eval_seed
-from rldc.logging import RunLogger
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.run.experiment import eval_seed
+from rldc.run.logs import RunLogger
 
 
 @dataclass
@@ -47,7 +47,7 @@ class Config:
     threads: int = 1  # torch intra-op threads
     out: str = "runs/torchrl_iql"
     tensorboard: bool = True
-    # Face options (rldc.envs.modes) and Scenario keys (rldc.scenario), e.g. env.K=1000.
+    # Face options (rldc.envs.modes) and Scenario keys (rldc.model.scenario), e.g. env.K=1000.
     env: dict[str, Any] = field(
         default_factory=lambda: {"obs": "features", "reward": "team", "actions": "factored"}
     )

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         a.sweep_dir = None
     sweep = a.sweep_dir or Path("runs/sweeps") / a.preset
     if a.run:
-        cmd = [sys.executable, "-m", "rldc.train", "-m", f"experiment={a.preset}",
+        cmd = [sys.executable, "-m", "rldc.cli.train", "-m", f"experiment={a.preset}",
                f"hydra.sweep.dir={sweep.resolve()}", *overrides]  # fmt: skip
         print("+", " ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)

@@ -1,4 +1,4 @@
-"""Benchmark ``Simulator.step`` against the plain-loop reference of ``rldc/envs/reference.py``.
+"""Benchmark ``Simulator.step`` against the plain-loop reference of ``tests/oracles/reference.py``.
 
 For each case the same run steps the batched core with random masked-valid actions, times every
 ``step`` call alone (actions are drawn outside the timed region), and, on a sample of those very
@@ -35,9 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rldc.algos.rules import random_actions as _random_actions  # noqa: E402
-from rldc.envs.reference import reference_from_record  # noqa: E402
-from rldc.envs.simulator import Simulator  # noqa: E402
-from rldc.scenario import Scenario  # noqa: E402
+from rldc.model.scenario import Scenario  # noqa: E402
+from rldc.sim.simulator import Simulator  # noqa: E402
+from tests.oracles.reference import reference_from_record  # noqa: E402
 
 CHECK_KEYS = (
     "served_by", "task_L", "task_F", "e_comp_L", "e_pro_L", "e_ret_L", "e_comp_F", "e_pro_F",

@@ -30,9 +30,9 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from rldc.envs import spaces
-from rldc.envs.simulator import Simulator
 from rldc.envs.torchrl import RLDCTorchEnv
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 Bench = Callable[[], tuple[float, float]]  # one episode -> (step s/step, random-loop s/step)
 

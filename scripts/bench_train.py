@@ -51,10 +51,10 @@ def _case(kind: str, scale: str, args: argparse.Namespace) -> dict:
 
     from rldc.algos.coordinator import DECISIONS, Coordinator
     from rldc.algos.rules import random_valid
-    from rldc.config import DQNLearnerConfig, TabularConfig
-    from rldc.envs.simulator import Simulator
-    from rldc.experiment import make_learner_factory
-    from rldc.scenario import Scenario
+    from rldc.model.scenario import Scenario
+    from rldc.run.config import DQNLearnerConfig, TabularConfig
+    from rldc.run.experiment import make_learner_factory
+    from rldc.sim.simulator import Simulator
 
     torch.set_num_threads(args.threads)
     B = args.tab_batch if kind == "tabular" else args.batch

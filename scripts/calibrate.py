@@ -16,9 +16,9 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from rldc.algos.coordinator import Coordinator
-from rldc.envs.simulator import Simulator
-from rldc.experiment import ci95, eval_seed, run_episode
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.run.experiment import ci95, eval_seed, run_episode
+from rldc.sim.simulator import Simulator
 
 CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf" / "algo"
 DECISIONS = ("er", "ap", "lt", "dc", "ft", "td")

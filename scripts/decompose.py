@@ -8,7 +8,7 @@ UAV), for a trained run or a fixed policy, evaluated greedily on the common eval
 
 Prints a markdown table (rldc.metrics.decomposition_markdown): requests, captured, computed,
 dropped by cause, distance flown, hover time, each energy term and E^effi, per slot, per role
-and per UAV of the role. The aggregation lives in rldc.metrics (RoleMeans).
+and per UAV of the role. The aggregation lives in rldc.run.metrics (RoleMeans).
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rldc import checkpoint as ckpt
-from rldc.config import validate
-from rldc.envs.simulator import Simulator
-from rldc.experiment import CHECKPOINT, CONFIG, SUMMARY, build, evaluate_episodes, run_meta
-from rldc.metrics import RoleMeans, decomposition_markdown
-from rldc.train import _plain, compose_config
+from rldc.cli.train import _plain, compose_config
+from rldc.run import checkpoint as ckpt
+from rldc.run.config import validate
+from rldc.run.experiment import CHECKPOINT, CONFIG, SUMMARY, build, evaluate_episodes, run_meta
+from rldc.run.metrics import RoleMeans, decomposition_markdown
+from rldc.sim.simulator import Simulator
 
 
 def load(target: list[str]) -> tuple[dict[str, Any], dict[str, Any] | None, str]:

@@ -26,7 +26,7 @@ from types import ModuleType
 import numpy as np
 
 from rldc.envs import simulator as current
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
 
 CONFIGS = {
     "paper1": ({}, 1),

@@ -19,7 +19,7 @@ import numpy as np
 from PIL import Image
 
 from rldc.envs.pettingzoo import RLDCParallelEnv, random_actions
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
 
 POLICIES = ("random",)
 

@@ -8,7 +8,7 @@ Each SWEEP_DIR (default: whichever of runs/sweeps/{fig2,fig3,fig4,ablation} exis
 _quick variants) is read with rldc.analysis: the figure kind (Fig. 2/3/4, ablation) is inferred
 from what the runs' configs vary. Figures and CSVs go to --figures; the markdown links them
 relatively. Claims are marked **held** / **not held** from the point estimates, with a separate
-significance column (95% intervals over training seeds; see rldc/analysis.py for each criterion).
+significance column (95% intervals over training seeds; see rldc/analysis for each criterion).
 """
 
 from __future__ import annotations

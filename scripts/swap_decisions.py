@@ -20,10 +20,10 @@ import torch
 
 from rldc.algos.coordinator import DECISIONS, GUIDE_RULES
 from rldc.analysis import mean_ci
-from rldc.checkpoint import load_checkpoint
-from rldc.config import validate
-from rldc.envs.simulator import Simulator
-from rldc.experiment import build, evaluate
+from rldc.run.checkpoint import load_checkpoint
+from rldc.run.config import validate
+from rldc.run.experiment import build, evaluate
+from rldc.sim.simulator import Simulator
 
 
 def evaluate_with(run: Path, sources: dict[str, str], episodes: int) -> float:

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig
 
-import rldc.train  # noqa: F401  (registers the schemas and the output-path resolver)
+import rldc.cli.train  # noqa: F401  (registers the schemas and the output-path resolver)
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "rldc" / "conf")
 REPO = Path(__file__).resolve().parent.parent

@@ -1,4 +1,4 @@
-"""Tests for rldc.checkpoint: round trips, corruption, meta checks, atomicity, fingerprints."""
+"""Tests for rldc.run.checkpoint: round trips, corruption, meta checks, atomicity, fingerprints."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from rldc.checkpoint import (
+from rldc.run.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
     config_fingerprint,

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from rldc.checkpoint import load_checkpoint
-from rldc.experiment import CRASH_ENV
+from rldc.run.checkpoint import load_checkpoint
+from rldc.run.experiment import CRASH_ENV
 
 from .conftest import REPO
 
@@ -28,7 +28,7 @@ def _env(extra: dict | None = None) -> dict:
 
 
 def _train(args: list[str], cwd: Path, extra: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rldc.train", *args], cwd=cwd, env=_env(extra),
+    return subprocess.run([sys.executable, "-m", "rldc.cli.train", *args], cwd=cwd, env=_env(extra),
                           capture_output=True, text=True, timeout=300)  # fmt: skip
 
 
@@ -117,7 +117,7 @@ def test_sweep_validates_first_isolates_failures_and_reruns(tmp_path: Path) -> N
 def test_sigterm_checkpoints_and_prints_the_resume_command(tmp_path: Path) -> None:
     run = tmp_path / "run"
     args = [*TINY, "train.episodes=100000", "train.checkpoint_every=1000", f"hydra.run.dir={run}"]
-    p = subprocess.Popen([sys.executable, "-m", "rldc.train", *args], cwd=tmp_path, env=_env(),
+    p = subprocess.Popen([sys.executable, "-m", "rldc.cli.train", *args], cwd=tmp_path, env=_env(),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.time() + 120
     while not (run / "metrics.csv").exists() and time.time() < deadline and p.poll() is None:
@@ -132,10 +132,10 @@ def test_sigterm_checkpoints_and_prints_the_resume_command(tmp_path: Path) -> No
 
 
 def test_rldc_eval_cli(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "rldc.evaluate", "--help"], env=_env(),
+    r = subprocess.run([sys.executable, "-m", "rldc.cli.evaluate", "--help"], env=_env(),
                        capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 0 and "env.<key>" in r.stdout and "first=" in r.stdout
-    r = subprocess.run([sys.executable, "-m", "rldc.evaluate", f"run={tmp_path}", "episodes=0"],
+    r = subprocess.run([sys.executable, "-m", "rldc.cli.evaluate", f"run={tmp_path}", "episodes=0"],
                        env=_env(), capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 2 and _lines(r.stderr) == [
         "rldc-eval: episodes='0': must be an integer >= 1"

@@ -1,4 +1,4 @@
-"""Tests for deep RLDC: feature encoders (rldc.learners.features) and the DQN learner/factory
+"""Tests for deep RLDC: feature encoders (rldc.envs.features) and the DQN learner/factory
 (rldc.learners.deep) through the Learner protocol, the Coordinator and the training system."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import pytest
 import torch
 
 from rldc.algos.coordinator import DECISIONS, Coordinator, decisions_of
-from rldc.envs.simulator import Simulator
+from rldc.envs.features import FeatureEncoder
 from rldc.learners.deep import DQNLearner, decision_seed, make_dqn_factory
-from rldc.learners.features import FeatureEncoder
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf"
 SMALL = {
@@ -300,7 +300,7 @@ def _cfg(overrides: list[str]):
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    import rldc.train  # noqa: F401  (registers the schemas and the output-path resolver)
+    import rldc.cli.train  # noqa: F401  (registers the schemas and the output-path resolver)
 
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
@@ -318,7 +318,7 @@ BASE = [
     "extra", [["env=large"], ["algo=fixed_swarm"], ["algo=no_swarm"]], ids=lambda e: e[0]
 )
 def test_train_end_to_end(tmp_path: Path, extra: list[str]) -> None:
-    from rldc.experiment import train
+    from rldc.run.experiment import train
 
     summary = train(_cfg(BASE + extra), tmp_path)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
@@ -332,7 +332,7 @@ def test_train_end_to_end(tmp_path: Path, extra: list[str]) -> None:
 
 
 def test_resumed_dqn_run_matches_an_uninterrupted_one(tmp_path: Path) -> None:
-    from rldc.experiment import train
+    from rldc.run.experiment import train
 
     # eval.every=1: both runs evaluate after episode 1 (evaluation draws from the same streams)
     over = [o for o in BASE if not o.startswith(("train.episodes", "learner.warmup"))]
@@ -346,7 +346,7 @@ def test_resumed_dqn_run_matches_an_uninterrupted_one(tmp_path: Path) -> None:
     )
     assert resumed["eval_ee"] == full["eval_ee"]
     assert resumed["table_sizes"] == full["table_sizes"]
-    from rldc.checkpoint import load_checkpoint
+    from rldc.run.checkpoint import load_checkpoint
 
     _, a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
     _, b = load_checkpoint(tmp_path / "part" / "checkpoint.pt")
@@ -361,8 +361,8 @@ def test_lean_checkpoint_omits_the_replay(make_cfg, tmp_path) -> None:
     """learner.checkpoint_replay=false: networks and counters saved, replay contents not."""
     import torch
 
-    from rldc.checkpoint import load_checkpoint
-    from rldc.experiment import train
+    from rldc.run.checkpoint import load_checkpoint
+    from rldc.run.experiment import train
 
     common = (
         "learner=dqn",

@@ -18,7 +18,7 @@ from hydra.core.global_hydra import GlobalHydra
 
 import rldc
 from rldc import analysis as A
-from rldc.train import CONFIG_DIR
+from rldc.cli.train import CONFIG_DIR
 
 ROOT = Path(rldc.__file__).absolute().parent.parent  # the tree under test (also for subprocesses)
 SCRIPTS = ROOT / "scripts"
@@ -163,8 +163,8 @@ def test_preset_overrides_compose():
 def test_capacity_bound_binds():
     """env=capacity_bound (K = 5,000, p_request = 1): greedy followers overflow their computing
     capacity (f_F T_hov < 8 requests a cell), the paper's demand almost never does."""
-    from rldc.config import validate
-    from rldc.experiment import build, run_episode
+    from rldc.run.config import validate
+    from rldc.run.experiment import build, run_episode
 
     over = {}
     for env in ("paper", "capacity_bound"):
@@ -201,8 +201,8 @@ def test_sensitivity_ci_runs_the_factorial(tmp_path):
 
 def test_fig4_storage_masks():
     """Every S_L of Fig. 4 gives C(C, S_L) placements, all valid, and a learnable episode."""
-    from rldc.config import validate
-    from rldc.experiment import build, run_episode
+    from rldc.run.config import validate
+    from rldc.run.experiment import build, run_episode
 
     _budget_applies()
     for q in (25.0, 75.0):
@@ -227,7 +227,15 @@ def _env() -> dict[str, str]:
 
 def _multirun(tmp: Path, preset: str, *extra: str) -> Path:
     sweep = tmp / preset
-    cmd = [PY, "-m", "rldc.train", "-m", f"experiment={preset}", f"hydra.sweep.dir={sweep}", *extra]
+    cmd = [
+        PY,
+        "-m",
+        "rldc.cli.train",
+        "-m",
+        f"experiment={preset}",
+        f"hydra.sweep.dir={sweep}",
+        *extra,
+    ]
     r = subprocess.run(cmd, cwd=tmp, env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return sweep
@@ -398,7 +406,7 @@ def test_deviation_tiny_run(tmp_path):
     cmd = [
         PY,
         "-m",
-        "rldc.train",
+        "rldc.cli.train",
         "env=tiny",
         "train.episodes=3",
         "train.slots=12",

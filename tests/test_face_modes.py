@@ -13,12 +13,12 @@ from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils.conversions import parallel_to_aec
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from rldc import rewards as R
 from rldc.envs import modes, parallel_env
 from rldc.envs.modes import InvalidActionError
 from rldc.envs.pettingzoo import random_actions
 from rldc.envs.torchrl import RLDCTorchEnv
-from rldc.scenario import Scenario
+from rldc.model import rewards as R
+from rldc.model.scenario import Scenario
 
 T = 6
 TINY = {"M": 2, "N": 4, "K": 60, "W": 900.0, "T": T}
@@ -84,7 +84,7 @@ def test_group_map_and_n_agents():
 
 # --------------------------------------------------------------------- observations
 def test_features_are_the_encoder_per_agent_with_identity():
-    from rldc.learners.features import FeatureEncoder
+    from rldc.envs.features import FeatureEncoder
 
     env = tenv(2, obs="features")
     td = step_mdp(env.rand_step(env.reset()))

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from rldc import rewards as R
 from rldc.algos.coordinator import DECISIONS, Coordinator
 from rldc.algos.plan import leader_next_cell, planned_cells, with_plan
 from rldc.algos.rules import RULES
-from rldc.envs.simulator import MOVES, Simulator
-from rldc.experiment import epsilon_at, train, train_seed
-from rldc.scenario import Scenario
+from rldc.model import rewards as R
+from rldc.model.scenario import Scenario
+from rldc.run.experiment import epsilon_at, train, train_seed
+from rldc.sim.simulator import MOVES, Simulator
 
 SC = Scenario()
 
@@ -316,7 +316,7 @@ def test_training_seeds_differ_by_episode() -> None:
 
 # ------------------------------------------------------------------ evaluation isolation
 def _final_learners(path: Path) -> dict:
-    from rldc.checkpoint import load_checkpoint
+    from rldc.run.checkpoint import load_checkpoint
 
     _, payload = load_checkpoint(path / "checkpoint.pt")
     return payload
@@ -347,7 +347,7 @@ def test_evaluation_never_changes_training(make_cfg, tmp_path: Path, learner: st
 
 
 def test_record_and_unseen_logging(make_cfg, tmp_path: Path) -> None:
-    from rldc.logging import read_metrics_csv
+    from rldc.run.logs import read_metrics_csv
 
     train(make_cfg("train.episodes=2", "eval.every=1", "tensorboard=false"), tmp_path)
     csv = read_metrics_csv(tmp_path / "metrics.csv")
@@ -365,7 +365,7 @@ def test_record_and_unseen_logging(make_cfg, tmp_path: Path) -> None:
 
 def test_record_scalars_recomputed_per_environment() -> None:
     from rldc.algos.rules import random_actions
-    from rldc.metrics import RecordMeans, record_scalars
+    from rldc.run.metrics import RecordMeans, record_scalars
 
     sim = Simulator(Scenario(M=2, N=4, K=200, W=900.0), batch_size=3, seed=4)
     sim.reset(seed=4)
@@ -399,7 +399,7 @@ def test_record_scalars_recomputed_per_environment() -> None:
 
 def test_guide_replaces_learned_actions_by_the_rule_and_evaluation_ignores_it() -> None:
     from rldc.algos.coordinator import GUIDE_RULES
-    from rldc.experiment import guide_at
+    from rldc.run.experiment import guide_at
 
     sim = tiny_sim()
     obs = sim.reset(seed=1)
@@ -427,7 +427,7 @@ def test_the_guide_is_the_greedy_algorithm() -> None:
     from omegaconf import OmegaConf
 
     from rldc.algos.coordinator import GUIDE_RULES
-    from rldc.train import CONFIG_DIR
+    from rldc.cli.train import CONFIG_DIR
 
     greedy = OmegaConf.load(Path(CONFIG_DIR) / "algo" / "greedy.yaml")
     assert GUIDE_RULES == {d: greedy[d] for d in DECISIONS}

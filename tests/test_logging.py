@@ -1,4 +1,4 @@
-"""Tests for rldc.logging: TensorBoard + CSV round trips, resume, JSON safety, progress."""
+"""Tests for rldc.run.logs: TensorBoard + CSV round trips, resume, JSON safety, progress."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
 
-from rldc.logging import (
+from rldc.run.logs import (
     Progress,
     RunLogger,
     custom_scalars_layout,
     read_metrics_csv,
     write_json_atomic,
 )
-from rldc.logging import format_value as fmt
+from rldc.run.logs import format_value as fmt
 
 
 def _events(run_dir: Path) -> EventAccumulator:

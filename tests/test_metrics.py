@@ -1,4 +1,4 @@
-"""rldc.metrics' per-role decomposition (hand-made records) and scripts/decompose.py."""
+"""rldc.run.metrics' per-role decomposition (hand-made records) and scripts/decompose.py."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc.experiment import evaluate_run, train
-from rldc.metrics import ROLE_ROWS, RoleMeans, decomposition_markdown, role_decomposition
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.run.experiment import evaluate_run, train
+from rldc.run.metrics import ROLE_ROWS, RoleMeans, decomposition_markdown, role_decomposition
 
 from .conftest import REPO
 

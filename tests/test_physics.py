@@ -1,4 +1,4 @@
-"""Tests for rldc.physics: every function against hand-computed values and the spec's vectors.
+"""Tests for rldc.model.physics: every function against hand-computed values and the spec's vectors.
 
 The expected values are worked out here with the ``math`` module from the formulas of
 ``shared/design/model-spec.md`` (sections 1, 2 and 5), never by calling the function under test.
@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from rldc import physics
-from rldc.scenario import Scenario
+from rldc.model import physics
+from rldc.model.scenario import Scenario
 
 C_LIGHT = 299_792_458.0
 

@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rldc.algos.rules import random_actions as _random_actions
-from rldc.envs.simulator import MOVES, STEPS, Simulator
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import MOVES, STEPS, Simulator
 
 SLOTS = 25
 FIELDS_E = ("e_comp_L", "e_pro_L", "e_ret_L", "e_comp_F", "e_pro_F", "e_tx_F")

@@ -13,8 +13,8 @@ from PIL import Image
 from rldc.envs import parallel_env
 from rldc.envs.pettingzoo import random_actions
 from rldc.envs.render import render_frame
-from rldc.envs.simulator import Simulator
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 

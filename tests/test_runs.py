@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc import experiment as X
 from rldc.analysis import mean_ci
-from rldc.checkpoint import load_checkpoint
-from rldc.config import Config, ConfigError, TrainConfig, complete, safe_name
-from rldc.experiment import Interrupted, RunError, ci95, evaluate_run, train
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.run import experiment as X
+from rldc.run.checkpoint import load_checkpoint
+from rldc.run.config import Config, ConfigError, TrainConfig, complete, safe_name
+from rldc.run.experiment import Interrupted, RunError, ci95, evaluate_run, train
 
 from .conftest import REPO
 

@@ -9,8 +9,8 @@ import math
 
 import pytest
 
-from rldc.envs.simulator import Simulator
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 
 # --------------------------------------------------------------------------- defaults

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from rldc.algos.rules import random_actions
-from rldc.envs.reference import reference_from_record
-from rldc.envs.simulator import MOVES, Simulator
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import MOVES, Simulator
+from tests.oracles.reference import reference_from_record
 
 # --------------------------------------------------------------------------- hand physics
 C_LIGHT = 299_792_458.0
@@ -1312,7 +1312,7 @@ def test_stay_through_the_coordinator_and_plan():
     FT act within the 5-wide masks; a staying leader's plan is its own grid (code 4)."""
     from rldc.algos.coordinator import Coordinator, decisions_of
     from rldc.algos.plan import leader_next_cell, planned_cells, with_plan
-    from rldc.experiment import make_learner_factory, run_episode
+    from rldc.run.experiment import make_learner_factory, run_episode
 
     sc = Scenario(M=2, N=4, K=60, W=900.0, T=8, leader_stay=True, follower_stay=True)
     sim = Simulator(sc, batch_size=2, seed=3)

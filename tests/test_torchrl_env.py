@@ -9,9 +9,9 @@ from torchrl.envs import ActionMask, Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from rldc.envs import spaces
-from rldc.envs.simulator import Simulator
 from rldc.envs.torchrl import RLDCTorchEnv
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 T = 20
 

@@ -14,13 +14,13 @@ from hydra.errors import ConfigCompositionException
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from rldc.algos.coordinator import Coordinator
-from rldc.checkpoint import CheckpointError, load_checkpoint
-from rldc.config import ConfigError, validate
-from rldc.envs.simulator import Simulator
-from rldc.experiment import CRASH_ENV, RunError, evaluate_run, train
 from rldc.learners.tabular import TabularLearner
-from rldc.logging import read_metrics_csv
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.run.checkpoint import CheckpointError, load_checkpoint
+from rldc.run.config import ConfigError, validate
+from rldc.run.experiment import CRASH_ENV, RunError, evaluate_run, train
+from rldc.run.logs import read_metrics_csv
+from rldc.sim.simulator import Simulator
 
 from .conftest import REPO
 
@@ -107,7 +107,7 @@ def test_sum_is_T_times_mean_for_one_env(make_cfg, tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- resume
 def _run_cli(args: list[str], cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
     full = {**os.environ, **(env or {})}
-    return subprocess.run([sys.executable, "-m", "rldc.train", *args], cwd=cwd, env=full,
+    return subprocess.run([sys.executable, "-m", "rldc.cli.train", *args], cwd=cwd, env=full,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
 
 
@@ -181,7 +181,7 @@ def test_default_config_is_the_paper_and_tabular_rldc(make_cfg) -> None:
 
 
 def test_reward_groups_compose(make_cfg) -> None:
-    from rldc.rewards import GROUPS
+    from rldc.model.rewards import GROUPS
 
     for group in ("paper", "aligned", "team"):
         c = validate(make_cfg(f"rewards={group}"))
@@ -249,7 +249,7 @@ def test_algorithms_compose(make_cfg) -> None:
 def test_swarm_geometry_through_the_coordinator(make_cfg) -> None:
     """algo.no_swarm=true + env.no_swarm_mode=swarm_geometry: the swarm lattice, the coordinator
     fixes DC = stay and TD = never, and a greedy episode neither switches nor delegates."""
-    from rldc.experiment import build, run_episode
+    from rldc.run.experiment import build, run_episode
 
     c = validate(make_cfg("algo=greedy", "algo.no_swarm=true", "env.no_swarm_mode=swarm_geometry"))
     sim, coord, _ = build(c)
@@ -271,6 +271,6 @@ def test_rldc_eval_reads_a_saved_policy(make_cfg, tmp_path: Path) -> None:
     # a fixed policy on the same evaluation seeds reproduces the run's own evaluation
     assert res["eval_ee"] == pytest.approx(summary["eval_ee"])
     assert json.loads((tmp_path / "eval_episodes-2.json").read_text())["eval_episodes"] == 2
-    r = subprocess.run([sys.executable, "-m", "rldc.evaluate", f"run={tmp_path / 'nope'}"],
+    r = subprocess.run([sys.executable, "-m", "rldc.cli.evaluate", f"run={tmp_path / 'nope'}"],
                        capture_output=True, text=True, cwd=REPO)  # fmt: skip
     assert r.returncode == 2 and "no checkpoint" in r.stderr

@@ -16,11 +16,11 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc import rewards as R
 from rldc.algos.plan import leader_next_cell, with_plan
 from rldc.algos.rules import RULES
-from rldc.envs.simulator import Simulator
-from rldc.learners.encoders import printed_states
+from rldc.algos.states import printed_states
+from rldc.model import rewards as R
+from rldc.sim.simulator import Simulator
 
 LEADER_DECISIONS = ("er", "ap", "lt")
 FOLLOWER_DECISIONS = ("dc", "ft", "td")

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.plan import planned_cells
-from rldc.envs.simulator import STEPS, Simulator
+from rldc.sim.simulator import STEPS, Simulator
 
 Obs = dict[str, np.ndarray]
 Rule = Callable[[Simulator, Obs, np.random.Generator], NDArray[np.int64]]

@@ -49,8 +49,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc import rewards as R
-from rldc.envs.simulator import Simulator
+from rldc.model import rewards as R
+from rldc.sim.simulator import Simulator
 
 OBS_MODES = ("printed", "features")
 REWARD_MODES = ("team", "decisions")
@@ -130,7 +130,7 @@ class Features:
     """``features`` observations: (B, M, F_L) leader and (B, N, F_F) follower float32 arrays."""
 
     def __init__(self, sim: Simulator) -> None:
-        from rldc.learners.features import FeatureEncoder  # lazy: only this mode needs it
+        from rldc.envs.features import FeatureEncoder  # lazy: only this mode needs it
 
         self.encoder = FeatureEncoder(sim)
         self.leader_dim = int(self.encoder.dims["er"])

@@ -45,8 +45,8 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from rldc.envs import modes, spaces
-from rldc.envs.simulator import Simulator
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 LEADER_KEYS = ("er", "ap", "lt")
 FOLLOWER_KEYS = ("dc", "ft", "td")

@@ -51,8 +51,8 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from rldc.envs import modes, spaces
-from rldc.envs.simulator import Simulator
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
 
 LEADER_PARTS = ("er", "ap", "lt")
 FOLLOWER_PARTS = ("dc", "ft", "td")

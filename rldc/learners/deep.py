@@ -3,7 +3,7 @@
 ``make_dqn_factory(cfg, seed, device)`` (called by ``rldc.experiment.make_learner_factory`` for
 ``learner.kind == "dqn"``) returns a :class:`DQNFactory`: calling it with ``(decision, sim)``
 builds a :class:`DQNLearner` for that decision, and its :meth:`DQNFactory.state_fn` turns an
-observation into the per-decision feature arrays of :mod:`rldc.learners.features` (the trainer
+observation into the per-decision feature arrays of :mod:`rldc.envs.features` (the trainer
 hands it to the Coordinator in place of the paper's integer states).
 
 A :class:`DQNLearner` owns one :class:`rldc.learners.dqn.DQNHead` shared by all agents of its
@@ -31,9 +31,9 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from rldc.envs.simulator import Simulator
+from rldc.envs.features import FeatureEncoder
 from rldc.learners.dqn import DQNConfig, DQNHead
-from rldc.learners.features import FeatureEncoder
+from rldc.sim.simulator import Simulator
 
 __all__ = ["DQNFactory", "DQNLearner", "dqn_config", "make_dqn_factory"]
 
@@ -43,7 +43,7 @@ REWARD_NORMS = ("rms", "none")
 
 
 def _defaults() -> dict[str, Any]:
-    from rldc.config import DQNLearnerConfig
+    from rldc.run.config import DQNLearnerConfig
 
     return asdict(DQNLearnerConfig())
 
@@ -301,5 +301,5 @@ class DQNFactory:
 
 
 def make_dqn_factory(cfg: dict[str, Any], seed: int, device: str = "cpu") -> DQNFactory:
-    """Entry point used by rldc.experiment for ``learner.kind == "dqn"``."""
+    """Entry point used by rldc.run.experiment for ``learner.kind == "dqn"``."""
     return DQNFactory(cfg, seed, device)

@@ -1,3 +1,3 @@
-# The paper's scenario: Table I with model-spec.md's readings (all keys: rldc/scenario.py).
+# The paper's scenario: Table I with model-spec.md's readings (all keys: rldc/model/scenario.py).
 defaults:
   - env_schema

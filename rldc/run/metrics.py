@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
 
 ENERGY_TERMS = ("e_comp_L", "e_pro_L", "e_ret_L", "e_comp_F", "e_pro_F", "e_tx_F")
 DROPS = ("drop_unserved", "drop_lost", "drop_no_app", "drop_leader_no_app")

@@ -937,9 +937,9 @@ class DeviationLearner:
 
 def load_trained(run_dir: str | Path):
     """(plain config, simulator, coordinator, rngs, checkpoint state) of a finished run."""
-    from rldc import checkpoint as ckpt
-    from rldc.config import validate
-    from rldc.experiment import CHECKPOINT, build, run_meta
+    from rldc.run import checkpoint as ckpt
+    from rldc.run.config import validate
+    from rldc.run.experiment import CHECKPOINT, build, run_meta
 
     run = Path(run_dir)
     src = run / "config.json"
@@ -976,8 +976,8 @@ def deviation_study(
     generator seeds as rldc.experiment.evaluate; the gap is the paired mean of after - before
     with a 95% t interval over evaluation episodes. Trained tables are restored between decisions.
     """
-    from rldc.envs.simulator import Simulator
-    from rldc.experiment import EVAL_SEED, eval_seed, run_episode, train_seed
+    from rldc.run.experiment import EVAL_SEED, eval_seed, run_episode, train_seed
+    from rldc.sim.simulator import Simulator
 
     c, sim, coord, rngs, state = load_trained(run_dir)
     if c["learner"]["kind"] != "tabular":

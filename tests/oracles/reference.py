@@ -6,8 +6,8 @@ works out, one device and one UAV at a time, who serves whom, every SINR, offloa
 delegation time, the tasks computed by followers and leaders, every energy term and E^effi.
 
 It is written from ``shared/design/model-spec.md`` with scalar ``math`` and no numpy
-vectorisation, so that it shares no code (and no bug) with ``rldc/envs/simulator.py`` or
-``rldc/physics.py``; tests and ``scripts/bench_env.py`` compare the two.
+vectorisation, so that it shares no code (and no bug) with ``rldc/sim/simulator.py`` or
+``rldc/model/physics.py``; tests and ``scripts/bench_env.py`` compare the two.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
 
 SPEED_OF_LIGHT = 299_792_458.0
 

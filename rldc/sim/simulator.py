@@ -3,8 +3,8 @@
 ``Simulator`` steps B independent environments in one call. It knows nothing of learning: it takes
 the joint decisions of one slot (ER, AP, LT for leaders; DC, FT, TD for followers) and returns the
 slot record of spec section 10, with a leading batch axis. Every equation lives in
-``rldc/physics.py``; this module does the bookkeeping (who serves whom, who moves where) with no
-Python loop over devices or UAVs.
+``rldc/model/physics.py``; this module does the bookkeeping (who serves whom, who moves where)
+with no Python loop over devices or UAVs.
 
 Actions (integer arrays, leading batch axis):
   ``er (B,M)``  1 = return to the depot this slot.
@@ -51,8 +51,8 @@ from types import SimpleNamespace
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc import physics
-from rldc.scenario import Scenario
+from rldc.model import physics
+from rldc.model.scenario import Scenario
 
 MOVES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int64)  # +x, -x, +y, -y
 STEPS = np.concatenate([MOVES, [[0, 0]]])  # MOVES, then 4 = stay (leader_stay, follower_stay)

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from rldc.algos.plan import planned_cells
 from rldc.envs import spaces
-from rldc.envs.simulator import Simulator
+from rldc.sim.simulator import Simulator
 
 
 def printed_states(

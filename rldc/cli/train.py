@@ -1,4 +1,4 @@
-"""Hydra entry point: ``rldc-train`` / ``python -m rldc.train`` (see README for examples).
+"""Hydra entry point: ``rldc-train`` / ``python -m rldc.cli.train`` (see README for examples).
 
 Everything a run needs is checked before Hydra writes anything (``.hydra/``, the log file): the
 config composes and validates (every job of a sweep), a resume matches the run it continues, the
@@ -22,9 +22,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from rldc.config import ConfigError, register_configs, safe_name, unknown_key_message
+from rldc.run.config import ConfigError, register_configs, safe_name, unknown_key_message
 
-CONFIG_DIR = str(Path(__file__).resolve().parent / "conf")
+CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 JOB_NAME = "train"  # Hydra's job name (the log file is <run dir>/train.log)
 FAILED = "failed.txt"  # one line in a sweep job directory whose job failed
 log = logging.getLogger("rldc")
@@ -127,7 +127,7 @@ def _set(tree: dict, dotted: str, value: Any) -> None:
 
 def saved_config(run: Path) -> dict[str, Any]:
     """The config a run was trained with (config.json, else summary.json); RunError otherwise."""
-    from rldc.experiment import CONFIG, SUMMARY, RunError
+    from rldc.run.experiment import CONFIG, SUMMARY, RunError
 
     if not run.is_dir():
         raise RunError(f"cannot resume {run}: no such directory")
@@ -169,8 +169,8 @@ def _quote(value: str) -> str:
 
 def preflight_run(overrides: list[str]) -> list[str]:
     """Check a single run; returns extra Hydra overrides. Raises ConfigError/RunError."""
-    from rldc.config import complete, validate
-    from rldc.experiment import RunError, check_resume, check_writable, is_run, resolve_device
+    from rldc.run.config import complete, validate
+    from rldc.run.experiment import RunError, check_resume, check_writable, is_run, resolve_device
 
     cfg = compose_config(overrides)
     composed = _plain(cfg)
@@ -221,8 +221,8 @@ def sweep_jobs(overrides: list[str]) -> tuple[list[list[str]], DictConfig]:
 
 def preflight_sweep(overrides: list[str]) -> tuple[Path, int]:
     """Validate every job of a sweep before any starts: one line per bad value (ConfigError)."""
-    from rldc.config import complete, validate
-    from rldc.experiment import resolve_device
+    from rldc.run.config import complete, validate
+    from rldc.run.experiment import resolve_device
 
     jobs, base = sweep_jobs(overrides)
     problems: dict[str, list[int]] = {}
@@ -258,9 +258,9 @@ def _shown(path: Path) -> str:
 def _sweep_job(cfg: DictConfig, out: Path, task_overrides: list[str]) -> float | None:
     """One sweep job: skipped when finished, resumed when a checkpoint is there, else fresh; a
     failure is logged and written to ``failed.txt`` without stopping the other jobs."""
-    from rldc import checkpoint as ckpt
-    from rldc.config import complete, validate
-    from rldc.experiment import CHECKPOINT, RESUMABLE_KEYS, SUMMARY, train
+    from rldc.run import checkpoint as ckpt
+    from rldc.run.config import complete, validate
+    from rldc.run.experiment import CHECKPOINT, RESUMABLE_KEYS, SUMMARY, train
 
     (out / FAILED).unlink(missing_ok=True)
     try:
@@ -297,8 +297,8 @@ def _task(cfg: DictConfig) -> float | None:
     """Train one run (or one sweep job) in Hydra's run or job directory."""
     from hydra.types import RunMode
 
-    from rldc.checkpoint import CheckpointError
-    from rldc.experiment import (
+    from rldc.run.checkpoint import CheckpointError
+    from rldc.run.experiment import (
         Interrupted,
         RunError,
         eval_command,
@@ -370,8 +370,8 @@ def _report_sweep(sweep_dir: Path, n_jobs: int, since: float) -> int:
 
 def main(argv: list[str] | None = None) -> None:
     """``rldc-train [-m] [overrides]``: pre-flight checks, then the Hydra app."""
-    from rldc.checkpoint import CheckpointError
-    from rldc.experiment import RunError
+    from rldc.run.checkpoint import CheckpointError
+    from rldc.run.experiment import RunError
 
     args = list(sys.argv[1:] if argv is None else argv)
     prog = sys.argv[0] if sys.argv else "rldc-train"

@@ -17,8 +17,8 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from rldc.algos.coordinator import DECISIONS
 from rldc.algos.rules import RULES
-from rldc.rewards import GROUPS, MODES
-from rldc.scenario import Scenario
+from rldc.model.rewards import GROUPS, MODES
+from rldc.model.scenario import Scenario
 
 
 class ConfigError(ValueError):
@@ -56,7 +56,7 @@ class TabularConfig(LearnerConfig):
     kind: str = "tabular"
     beta: float = 0.1  # learning rate (eq. 25)
     q_over: str = "independent"  # or "joint" where the joint action space is <= 1e4
-    state: str = "printed"  # the paper's states, or "local" (rldc/learners/encoders.py)
+    state: str = "printed"  # the paper's states, or "local" (rldc/algos/states.py)
 
 
 @dataclass
@@ -100,7 +100,7 @@ class EvalConfig:
 
 @dataclass
 class RewardsConfig:
-    """Reward mode per decision (rldc/rewards.py MODES); groups paper, aligned, team."""
+    """Reward mode per decision (rldc/model/rewards.py MODES); groups paper, aligned, team."""
 
     name: str = "paper"
     er: str = GROUPS["paper"]["er"]

@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.scenario import Scenario
+from rldc.model.scenario import Scenario
 
 AP_MODES = ("cumulative", "since_placement")
 TD_MODES = ("swarm", "printed", "follower", "team")

@@ -2,7 +2,7 @@
 
 Every parameter is named as in the paper where the paper names it. Units are SI unless the name
 says otherwise (``N0_dbm_hz`` in dBm/Hz, ``eta_*_db`` in dB). ``Scenario`` doubles as the Hydra
-schema of the ``env`` config group (see ``rldc/config.py``).
+schema of the ``env`` config group (see ``rldc/run/config.py``).
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rldc.checkpoint import CheckpointError
-from rldc.config import ConfigError
+from rldc.run.checkpoint import CheckpointError
+from rldc.run.config import ConfigError
 
 DESCRIPTION = """Greedy evaluation (epsilon = 0, no learning) of the policy saved in a run
 directory. Evaluation episode i uses the environment seed SeedSequence([2**31 - 1, i]), the same
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("run=<run dir> is required (see rldc-eval --help)")
         episodes = _number("episodes", opts["episodes"], 1) if "episodes" in opts else None
         first = _number("first", opts["first"], 0) if "first" in opts else 0
-        from rldc.experiment import evaluate_run
+        from rldc.run.experiment import evaluate_run
 
         res = evaluate_run(opts["run"], episodes, first=first, env=env)
     except (CheckpointError, ConfigError) as err:

@@ -1,7 +1,7 @@
 """The training system: Algorithm 1's loop over episodes, greedy evaluation, checkpoints, logging.
 
 ``train(cfg, out_dir)`` is free of Hydra: it takes a plain (or OmegaConf) config of the schema in
-``rldc/config.py`` and a directory, and returns the run summary (also written to summary.json).
+``rldc/run/config.py`` and a directory, and returns the run summary (also written to summary.json).
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from rldc import checkpoint as ckpt
 from rldc.algos.coordinator import DECISIONS, Coordinator, Decision
-from rldc.config import ConfigError, complete, scenario_from_cfg, validate
-from rldc.envs.simulator import Simulator
-from rldc.logging import Progress, RunLogger, custom_scalars_layout, write_json_atomic
-from rldc.metrics import RecordMeans
+from rldc.run import checkpoint as ckpt
+from rldc.run.config import ConfigError, complete, scenario_from_cfg, validate
+from rldc.run.logs import Progress, RunLogger, custom_scalars_layout, write_json_atomic
+from rldc.run.metrics import RecordMeans
+from rldc.sim.simulator import Simulator
 
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
@@ -203,7 +203,7 @@ def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: st
     """A factory building one learner per learned decision of the configured kind."""
     lr = c["learner"]
     if lr["kind"] == "tabular":
-        from rldc.learners.encoders import STATE_FNS
+        from rldc.algos.states import STATE_FNS
         from rldc.learners.tabular import TabularLearner
 
         def tabular(decision: Decision, sim: Simulator):
@@ -272,7 +272,7 @@ def run_episode(
     ``epsilon``: a rate, or a function of the episode's slot t giving it; ``guide`` likewise the
     probability of heuristic-guided exploration (:meth:`Coordinator.act`). Returns the episode's
     E^effi (time average and Algorithm 1's sum), the mean learner metrics and the ``record/...``
-    per-slot means (:mod:`rldc.metrics`). ``on_record`` is called with every slot record."""
+    per-slot means (:mod:`rldc.run.metrics`). ``on_record`` is called with every slot record."""
     obs = sim.reset(seed=seed)
     coord.reset()
     T = sim.sc.T
@@ -623,7 +623,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
 def eval_name(episodes: int, first: int = 0, env: Mapping[str, Any] | None = None) -> str:
     """File name of an evaluation that says what was evaluated (shell- and Hydra-safe):
     ``eval_episodes-5.json``, ``eval_env.K-1000+env.v-30+episodes-10+first-100.json``."""
-    from rldc.config import safe_name
+    from rldc.run.config import safe_name
 
     parts = [f"env.{k}-{v}" for k, v in sorted((env or {}).items())]
     parts.append(f"episodes-{episodes}")
@@ -663,7 +663,7 @@ def evaluate_run(
     env = dict(env or {})
     for key in env:
         if key not in c["env"]:
-            from rldc.config import unknown_key_message
+            from rldc.run.config import unknown_key_message
 
             raise ConfigError(unknown_key_message(f"env.{key}"))
         if key in ("T", "no_swarm"):

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.plan import planned_cells
-from rldc.envs.simulator import Simulator
+from rldc.sim.simulator import Simulator
 
 __all__ = ["FeatureEncoder", "LEADER_DECISIONS", "FOLLOWER_DECISIONS"]
 
