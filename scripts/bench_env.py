@@ -247,14 +247,15 @@ def profile_step(sc: Scenario, B: int, slots: int, top: int = 15) -> str:
         from line_profiler import LineProfiler
     except ImportError:
         return f"\n(line_profiler is not installed: no line profile for B = {B})\n"
-    from rldc.envs import simulator as simmod
+    from rldc.sim import demand, motion, service
 
     sim = Simulator(sc, batch_size=B, seed=0)
     rng = np.random.default_rng(0)
     lp = LineProfiler()
     funcs = [
-        Simulator.step, Simulator._update_masks, Simulator._move_mask,
-        Simulator._check_actions, Simulator._forced_return, simmod._first_claims,
+        Simulator.step, Simulator._check_actions, Simulator._record, Simulator._end_slot,
+        motion.update_masks, motion.move_mask, motion.resolve, motion.flights, motion.lost_claims,
+        demand.draw, service.serve, service.delegate, service.energies,
     ]  # fmt: skip
     for f in funcs:
         lp.add_function(f)

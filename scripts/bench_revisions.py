@@ -82,7 +82,7 @@ def worker_records(out: Path) -> None:
             for t in range(SLOTS if name != "large" else 15):
                 if t % 3 == 2:  # every third slot: masked-valid actions (fewer refusals)
                     act = {}
-                    for k, w in n.items():
+                    for k in n:
                         m = obs[f"mask_{k}"]
                         g = rng.random(m.shape) * m
                         act[k] = g.argmax(axis=-1)
@@ -106,7 +106,7 @@ def worker_speed(out: Path) -> None:
         n = _counts(sim)
         obs = sim.reset(seed=0)
         times = []
-        for t in range(slots):
+        for _ in range(slots):
             act = {}
             for k in n:
                 m = obs[f"mask_{k}"]
@@ -165,8 +165,8 @@ def main() -> int:
                     if not np.array_equal(new[k], prev[k], equal_nan=True)
                     or new[k].dtype != prev[k].dtype]  # fmt: skip
             only = sorted(keys_new ^ keys_old)
-            print(f"records: {len(keys_new & keys_old)} arrays compared over "
-                  f"{len(SCENARIOS)} scenarios; {len(diff)} differ; {len(only)} in one revision only")  # fmt: skip
+            print(f"records: {len(keys_new & keys_old)} arrays compared over {len(SCENARIOS)} "
+                  f"scenarios; {len(diff)} differ; {len(only)} in one revision only")  # fmt: skip
             for k in diff[:10] + only[:10]:
                 print("  differs:" if k in diff else "  only in one:", k)
             if not a.no_speed:

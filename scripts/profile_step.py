@@ -94,8 +94,13 @@ def line_profile(name: str, slots: int) -> None:
     kw, B = CONFIGS[name]
     sim = current.Simulator(Scenario(**kw), batch_size=B, seed=0)
     lp = LineProfiler()
-    for name in ("step", "_check_actions", "_set_positions", "_update_masks_cached", "observe"):
+    from rldc.sim import demand, motion, service
+
+    for name in ("step", "_check_actions", "_set_positions", "_record", "_end_slot", "observe"):
         lp.add_function(getattr(current.Simulator, name))
+    for f in (motion.update_masks, motion.resolve, motion.flights, demand.draw, service.serve,
+              service.delegate, service.energies):  # fmt: skip
+        lp.add_function(f)
     rng = np.random.default_rng(1)
     obs = sim.observe()
     step = lp(sim.step)

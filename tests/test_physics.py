@@ -236,3 +236,27 @@ def test_propulsion_energy():
     assert float(got) == pytest.approx(15 * p_hand(20.0) + 15 * p_hand(0.0), rel=1e-12)
     got = physics.propulsion_energy(np.array([0.0, 100.0]), np.array([30.0, 25.0]), 2.0, 1.0, 10.0)
     np.testing.assert_allclose(got, [30.0, 20.0 + 25.0], rtol=1e-12)
+
+
+def test_processed_bits_eqs_5_6_by_hand() -> None:
+    # 30 s hover, first input after 5 s at 2 Mbit/s: capacity 50 Mbit; volume 40 Mbit fits.
+    assert float(physics.processed_bits(40e6, 2e6, 30.0, 5.0)) == 40e6
+    assert float(physics.processed_bits(80e6, 2e6, 30.0, 5.0)) == 50e6  # capped by capacity
+    assert float(physics.processed_bits(80e6, 2e6, 30.0, 31.0)) == 0.0  # arrived too late
+    assert float(physics.processed_bits(0.0, 2e6, 30.0, np.inf)) == 0.0  # nothing arrived
+
+
+def test_return_energy_and_efficiency_by_hand() -> None:
+    assert float(physics.return_energy(1000.0, 178.3, 20.0)) == pytest.approx(8915.0)
+    assert float(physics.return_energy(1000.0, 178.3, 20.0, 2.0)) == pytest.approx(17830.0)
+    ee = physics.energy_efficiency(np.array([10e6, 5e6]), np.array([2e4, 0.0]))
+    assert ee.tolist() == [500.0, 0.0]  # 0 bit/J, not NaN, where nothing was spent
+    assert physics.energy_efficiency(np.array([3.0]), np.array([2.0])).tolist() == [1.5]
+
+
+def test_offload_and_masked_transfer_time() -> None:
+    assert float(physics.offload_time(10e6, 20e6)) == 0.5
+    t = physics.transfer_time(
+        np.array([[10e6, 4e6]]), np.array([[2e6]]), where=np.array([[True, False]])
+    )
+    assert t.tolist() == [[5.0, 0.0]]

@@ -64,3 +64,59 @@ def test_nothing_points_outside_the_repository() -> None:
         for target in re.findall(r"\]\(([^)#:]+)\)", p.read_text()):
             assert (p.parent / target).resolve().is_relative_to(REPO), (p, target)
             assert (p.parent / target).exists(), (p, target)
+
+
+# Prefixes the equations table of docs/model.md uses for the code it names.
+_DOC_NAMESPACES = {
+    "physics": "rldc.model.physics",
+    "motion": "rldc.sim.motion",
+    "demand": "rldc.sim.demand",
+    "service": "rldc.sim.service",
+    "tables": "rldc.sim.tables",
+    "rewards": "rldc.model.rewards",
+    "experiment": "rldc.run.experiment",
+    "Simulator": "rldc.sim.simulator:Simulator",
+    "Coordinator": "rldc.algos.coordinator:Coordinator",
+    "TabularQ": "rldc.learners.tabular:TabularQ",
+}
+
+
+def _resolve(name: str) -> object:
+    import importlib
+
+    head, _, rest = name.partition(".")
+    if head == "rldc":
+        return importlib.import_module(name)
+    target = _DOC_NAMESPACES[head]  # an unknown prefix is a table the test no longer understands
+    mod, _, attr = target.partition(":")
+    obj = importlib.import_module(mod)
+    for part in ([attr] if attr else []) + rest.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def test_every_function_docs_model_equations_table_names_exists() -> None:
+    """The equations table names the function of each equation: each must exist (a renamed or
+    deleted function fails here, and so does an equation without a function in the table)."""
+    from rldc.model.record import FIELDS
+
+    text = (REPO / "docs" / "model.md").read_text()
+    table = text[text.index("## Equations") : text.index("### Leader batteries")]
+    rows = [r for r in table.splitlines() if r.startswith("| ") and not r.startswith("| eq.")]
+    assert len(rows) >= 20, "the equations table lost its rows"
+    named = 0
+    for row in rows:
+        code = row.rstrip(" |").rsplit(" | ", 1)[-1]
+        for tok in re.findall(r"`([^`]+)`", code):
+            tok = tok.removesuffix("()")
+            if " " in tok or "=" in tok or tok.startswith("np."):
+                continue  # a setting, a shape or numpy, not a name of ours
+            if "." in tok:
+                _resolve(tok)
+                named += 1
+            elif tok in FIELDS or tok.startswith("mask_"):
+                continue
+    for eq in ("(1)", "(3)", "(4)", "(5)", "(6)", "(7)", "(8)", "E^ret", "E^effi"):
+        row = next(r for r in rows if r.startswith((f"| {eq} ", f"| — | {eq} ")))
+        assert "`physics." in row, f"equation {eq} names no physics function"
+    assert named >= 30

@@ -116,7 +116,7 @@ def make(
     sim.omega_F = np.array([[np.isin(np.arange(sc.C), sorted(s)) for s in omega_F]])
     if energy is not None:
         sim.energy = np.array([energy], dtype=np.float64)
-    sim._update_masks()
+    sim.refresh()
     return sim
 
 
@@ -861,19 +861,19 @@ def test_leader_never_spends_more_than_its_battery_at_low_speed():
     sc = Scenario(v=5.0)
     sim = Simulator(sc, batch_size=1, seed=0)
     sim.leader_cell = np.array([[[3, 6], [0, 0], [7, 0]]])
-    sim._update_masks()
+    sim.refresh()
     p5 = power(5.0)
     d = math.dist(((3 + 0.5) * 300, (6 + 0.5) * 300), (1250.0, 0.0))
     # One slot's budget: a full move (P(v) l/v = 60 s of flight at 5 m/s) or a slot of hovering
     e_slot = max(p5 * 300.0 / 5.0, power(0.0) * TAU) + XI * F_L**2 * F_L * TAU
     sim.energy = np.array([[e_slot + p5 * (d + 300) / 5.0 + 1.0, E_MAX, E_MAX]])
-    sim._update_masks()
+    sim.refresh()
     assert sim.masks["mask_er"][0, 0, 0]  # still allowed to stay one more slot
     sim.energy = sim.energy - 2.0
-    sim._update_masks()
+    sim.refresh()
     assert not sim.masks["mask_er"][0, 0, 0]  # 1 J short of the budget: forced home
     sim.energy = sim.energy + 2.0
-    sim._update_masks()
+    sim.refresh()
     a = {
         "er": np.zeros((1, 3), np.int64),
         "ap": np.zeros((1, 3), np.int64),
@@ -1071,7 +1071,7 @@ def test_no_swarm_basics():
     sim.omega_L = sim.placements[sim.placement_L]
     sim.omega_F = np.array([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]], dtype=bool)
     sim.set_devices(np.array([[[350.0, 240.0], [550.0, 650.0], [650.0, 550.0], [20.0, 930.0]]]))
-    sim._update_masks()
+    sim.refresh()
     assert not sim.masks["mask_td"][..., 1].any()  # nobody may delegate
     assert (sim.masks["mask_dc"].sum(-1) == 1).all()  # nobody may change leader
     # Leader 0 +x -> (3,2); leader 1 returns; f0 +y -> (4,5); f1 +x -> (6,5); f2 -x: off-region.
@@ -1119,7 +1119,7 @@ def test_no_swarm_returning_leader_serves_nobody():
     sim.follower_off = np.array([[[6, 6]]])
     sim.set_devices(np.array([[[250.0, 250.0]]]))
     sim.omega_L = np.ones((1, 1, 4), dtype=bool)
-    sim._update_masks()
+    sim.refresh()
     acts = {k: np.zeros((1, 1), np.int64) for k in ("er", "ap", "lt", "dc", "ft", "td")}
     acts["er"][:] = 1
     rec = sim.step(acts, requests=np.array([[0]]))
@@ -1264,7 +1264,7 @@ def test_tile_centred_shifts_the_lattice():
         rec = sim.step(acts, requests=np.array([[0, 0, 0, 0]]))
         # The leader flew from grid (0,0) to (1,0); the depot distance of its grid changed too.
         np.testing.assert_allclose(rec["leader_pos"][0], [[o + 450.0, o + 150.0]])
-        d_home = sim._dret_tab[0]
+        d_home = sim.tab.dret[0]
         assert d_home == pytest.approx(math.dist((o + 150.0, o + 150.0), (500.0, 0.0)))
 
 
@@ -1342,3 +1342,21 @@ def test_stay_through_the_coordinator_and_plan():
 
 def test_move_constants():
     assert MOVES.tolist() == [[1, 0], [-1, 0], [0, 1], [0, -1]]
+
+
+@pytest.mark.parametrize(
+    "over", [{}, {"no_swarm": True}, {"no_swarm": True, "no_swarm_mode": "every_uav"}]
+)
+def test_record_holds_exactly_the_documented_fields_with_their_shapes(over) -> None:
+    from rldc.model.record import FIELDS, shape_of
+
+    sc = Scenario(**over)
+    sim = Simulator(sc, batch_size=2, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        obs = sim.observe()
+        rec = sim.step({k: (rng.random(obs[f"mask_{k}"].shape) * obs[f"mask_{k}"]).argmax(-1)
+                        for k in ("er", "ap", "lt", "dc", "ft", "td")})  # fmt: skip
+        assert set(rec) == set(FIELDS)
+        for name, v in rec.items():
+            assert np.shape(v) == (2, *shape_of(name, sc.M, sc.N, sc.K, sc.C)), name

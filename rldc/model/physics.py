@@ -93,18 +93,47 @@ def shannon_rate(bandwidth: float, sinr_linear: ArrayLike) -> Array:
     return bandwidth * np.log2(1.0 + np.asarray(sinr_linear, dtype=np.float64))
 
 
-def transfer_time(bits: ArrayLike, rate: ArrayLike) -> Array:
-    """Eq. (3)/(4): seconds to send ``bits`` at ``rate`` bit/s (0 bits take 0 s)."""
+def offload_time(kappa: ArrayLike, rate: ArrayLike) -> Array:
+    """Eq. (3): T^off = kappa / (B log2(1 + gamma)), seconds to upload one task of kappa bit."""
+    return kappa / rate
+
+
+def transfer_time(bits: ArrayLike, rate: ArrayLike, where: ArrayLike | None = None) -> Array:
+    """Eq. (4): T^dele = bits / rate in s, 0 s where nothing is sent (``bits`` = 0, or outside
+    ``where`` when given: the entries that carry a delegation)."""
     bits = np.asarray(bits, dtype=np.float64)
-    rate = np.asarray(rate, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = bits / rate
-    return np.where(bits > 0, t, 0.0)
+    if where is None:
+        where = bits > 0
+    return np.divide(bits, rate, out=np.zeros(np.broadcast_shapes(bits.shape, np.shape(rate))),
+                     where=where)  # fmt: skip
+
+
+def processed_bits(volume: ArrayLike, f: ArrayLike, t_hov: ArrayLike, t_first: ArrayLike) -> Array:
+    """Eqs. (5)/(6): Task = min(volume, f (T^hov - t_first)^+) in bit, the bits a UAV computes in
+    a slot: what it holds (``volume``) capped by its rate ``f`` (bit/s) over the hover time left
+    after its first input arrived (``t_first``: min T^off for a follower, eq. (5); min T^dele for a
+    leader, eq. (6); inf when nothing arrived, which makes the capacity 0)."""
+    return np.minimum(volume, f * np.maximum(0.0, t_hov - t_first))
 
 
 def computing_energy(xi: float, f: float, task_bits: ArrayLike) -> Array:
     """E_comp = xi f^2 Task in J (Table I read literally: 1e-18 * (2e6)^2 = 4e-6 J/bit)."""
     return xi * f**2 * np.asarray(task_bits, dtype=np.float64)
+
+
+def return_energy(d_ret: ArrayLike, p_fly: float, v: float, factor: float = 1.0) -> Array:
+    """E^ret = factor P(v) d_ret / v in J: the flight to the depot at d_ret m (factor 2 counts the
+    way back too, ``return_round_trip``)."""
+    return factor * p_fly * np.asarray(d_ret, dtype=np.float64) / v
+
+
+def energy_efficiency(tasks: ArrayLike, energy: ArrayLike) -> Array:
+    """E^effi = computed bits / consumed energy in bit/J, per environment; 0 where the energy is 0
+    (never NaN)."""
+    tasks, energy = np.asarray(tasks, dtype=np.float64), np.asarray(energy, dtype=np.float64)
+    if energy.all():  # energy >= 0, so > 0 everywhere
+        return tasks / energy
+    return np.divide(tasks, energy, out=np.zeros(energy.shape), where=energy > 0)
 
 
 def hover_time(distance: ArrayLike, v: float, tau: float) -> Array:
