@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from rldc.cli.train import _plain, compose_config
+from rldc.model.decisions import DECISIONS
 from rldc.run import checkpoint as ckpt
 from rldc.run.config import validate
 from rldc.run.experiment import CHECKPOINT, CONFIG, SUMMARY, build, evaluate_episodes, run_meta
@@ -38,7 +39,7 @@ def load(target: list[str]) -> tuple[dict[str, Any], dict[str, Any] | None, str]
         _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
         return c, payload["coordinator"], str(run)
     c = validate(_plain(compose_config(target)))
-    learned = [d for d in ("er", "ap", "lt", "dc", "ft", "td") if c["algo"][d] == "learn"]
+    learned = [d for d in DECISIONS if c["algo"][d] == "learn"]
     if learned:
         sys.exit(f"algo decisions {learned} are learned: give a run directory, or a fixed policy")
     return c, None, " ".join(target)

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rldc.algos.coordinator import DECISIONS, GUIDE_RULES
+from rldc.algos.coordinator import GUIDE_RULES
 from rldc.analysis import mean_ci
+from rldc.model.decisions import DECISIONS
 from rldc.run.checkpoint import load_checkpoint
 from rldc.run.config import validate
 from rldc.run.experiment import build, evaluate

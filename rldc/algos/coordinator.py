@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -20,36 +19,15 @@ from rldc.algos.plan import leader_next_cell, with_plan
 from rldc.algos.rules import RULES
 from rldc.algos.states import printed_states
 from rldc.model import rewards as R
+from rldc.model.decisions import (
+    DECISIONS,
+    FOLLOWER_DECISIONS,
+    LEADER_DECISIONS,
+    Decision,
+    check_source,
+    decisions_of,
+)
 from rldc.sim.simulator import Simulator
-
-LEADER_DECISIONS = ("er", "ap", "lt")
-FOLLOWER_DECISIONS = ("dc", "ft", "td")
-DECISIONS = LEADER_DECISIONS + FOLLOWER_DECISIONS
-
-
-@dataclass(frozen=True)
-class Decision:
-    """One of the six learners' decision problems."""
-
-    name: str
-    role: str  # "leader" or "follower"
-    n_agents: int
-    n_actions: int
-
-
-def decisions_of(sim: Simulator) -> dict[str, Decision]:
-    """The six decisions of a simulator's scenario."""
-    M, N = sim.M, sim.N
-    sizes = sim.sc.action_counts  # LT / FT: 4 moves, or 5 with a stay action (D17)
-    return {
-        d: Decision(
-            d,
-            "leader" if d in LEADER_DECISIONS else "follower",
-            M if d in LEADER_DECISIONS else N,
-            sizes[d],
-        )
-        for d in DECISIONS
-    }
 
 
 class Learner(Protocol):
@@ -116,8 +94,7 @@ class Coordinator:
         self.sim, self.rng = sim, rng
         self.sources = {d: sources.get(d, "learn") for d in DECISIONS}
         for d, src in self.sources.items():
-            if src != "learn" and src not in RULES[d]:
-                raise ValueError(f"algo.{d}={src!r}: must be 'learn' or one of {sorted(RULES[d])}")
+            check_source(d, src)
         if sim.sc.no_swarm:
             # No swarm: there is no clustering or delegation to decide.
             for d, rule in (("dc", "stay"), ("td", "never")):
@@ -126,7 +103,7 @@ class Coordinator:
             # followers_only (docs/model.md D15): the leaders take no part; nothing to decide.
             for d, rule in (("er", "never"), ("ap", "keep"), ("lt", "random")):
                 self.sources[d] = rule
-        self.decisions = decisions_of(sim)
+        self.decisions = decisions_of(sim.sc)
         if any(s == "learn" for s in self.sources.values()) and learner_factory is None:
             raise ValueError("a learned decision needs a learner (learner.kind)")
         self.learners: dict[str, Learner] = {

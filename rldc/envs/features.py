@@ -40,12 +40,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.plan import planned_cells
+from rldc.model.decisions import FOLLOWER_DECISIONS, LEADER_DECISIONS
 from rldc.sim.simulator import Simulator
 
-__all__ = ["FeatureEncoder", "LEADER_DECISIONS", "FOLLOWER_DECISIONS"]
-
-LEADER_DECISIONS = ("er", "ap", "lt")
-FOLLOWER_DECISIONS = ("dc", "ft", "td")
+__all__ = ["FeatureEncoder"]
 
 F32 = np.float32
 Block = tuple[str, int]
@@ -88,7 +86,7 @@ class FeatureEncoder:
         self.p_req = sc.p_request if sc.p_request > 0 else 1.0
         self.far = math.hypot(sc.W / 2.0, sc.W)
         self.depot = np.asarray(sc.depot, dtype=np.float64)
-        self.n_levels = max(math.ceil(sc.E_max / sc.E_unit - 1e-9), 1)
+        self.n_levels = sc.energy_levels  # >= 1: validation keeps E_unit <= E_max
         self.E_slot_max = float(sim.E_slot_max)
         self.P_fly = float(sim.P_fly)
         self.ret_factor = 2.0 if sc.return_round_trip else 1.0
@@ -153,7 +151,9 @@ class FeatureEncoder:
             ("per leader: delegable share / C", M),
             ("per leader: mask_dc", M),
         ]
-        return {"er": leader, "ap": leader, "lt": leader, "dc": dc, "ft": follower, "td": follower}
+        # The leader decisions share one vector; FT and TD another; DC adds M per-leader blocks.
+        return {**dict.fromkeys(LEADER_DECISIONS, leader),
+                **dict.fromkeys(FOLLOWER_DECISIONS, follower), "dc": dc}  # fmt: skip
 
     def slices(self, decision: str) -> dict[str, slice]:
         """Where each named block of :meth:`layout` sits in the decision's feature vector."""
@@ -263,10 +263,10 @@ class FeatureEncoder:
         lead, foll, dc_extra = self.encode(obs, role)
         out: dict[str, NDArray] = {}
         if lead is not None:
-            out.update(er=lead, ap=lead, lt=lead)
+            out.update(dict.fromkeys(LEADER_DECISIONS, lead))
         if foll is not None:
-            dc = _pack([foll, dc_extra], foll.shape[:2])
-            out.update(dc=dc, ft=foll, td=foll)
+            out.update(dict.fromkeys(FOLLOWER_DECISIONS, foll))
+            out["dc"] = _pack([foll, dc_extra], foll.shape[:2])
         return out
 
     def encode(

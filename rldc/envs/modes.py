@@ -50,28 +50,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.model import rewards as R
+from rldc.model.decisions import FOLLOWER_DECISIONS, LEADER_DECISIONS, TABLE
 from rldc.sim.simulator import Simulator
 
 OBS_MODES = ("printed", "features")
 REWARD_MODES = ("team", "decisions")
 ACTION_LAYOUTS = ("flat", "factored")
 INVALID_MODES = ("refuse", "raise")
-LEADER_DECISIONS = ("er", "ap", "lt")
-FOLLOWER_DECISIONS = ("dc", "ft", "td")
 
 #: rewards group -> per-decision reward modes: the groups of ``rldc.rewards.GROUPS`` (the one
 #: place a group is looked up; a group added there is a face option here).
 REWARD_GROUPS: dict[str, dict[str, str]] = R.GROUPS
 
-#: Units of each per-decision reward (``decisions`` mode).
-REWARD_UNITS = {
-    "er": "1",
-    "ap": "tasks",
-    "lt": "bit/J",
-    "dc": "bit/J",
-    "ft": "bit/J",
-    "td": "bit/J",
-}
+#: Units of each per-decision reward (``decisions`` mode), from the decision table.
+REWARD_UNITS = {s.name: s.reward_unit for s in TABLE}
 
 
 class InvalidActionError(ValueError):

@@ -35,7 +35,6 @@ per axis:
 
 from __future__ import annotations
 
-import math
 import operator
 from typing import Any
 
@@ -45,11 +44,10 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from rldc.envs import modes, spaces
+from rldc.model.decisions import FOLLOWER_DECISIONS, LEADER_DECISIONS, ROLES, SPECS
 from rldc.model.scenario import Scenario
 from rldc.sim.simulator import Simulator
 
-LEADER_KEYS = ("er", "ap", "lt")
-FOLLOWER_KEYS = ("dc", "ft", "td")
 # Global state of ``RLDCParallelEnv.state()``, in this order, each flattened.
 STATE_KEYS = (
     "t",
@@ -117,6 +115,7 @@ class RLDCParallelEnv(ParallelEnv):
         self._index.update({a: i for i, a in enumerate(self.followers)})
         self.agents: list[str] = []
         self._act_spaces = {a: self._action_space(a) for a in self.possible_agents}
+        self._highs = dict(zip(ROLES, spaces.observation_highs(sc)))
         self._obs_spaces = {a: self._observation_space(a) for a in self.possible_agents}
         self._obs = self.sim.observe()
         self.state_space = self._state_space()
@@ -149,9 +148,8 @@ class RLDCParallelEnv(ParallelEnv):
 
     def _decision_sizes(self, agent: str) -> dict[str, int]:
         n = self.sim.sc.action_counts  # LT / FT: 4 moves, or 5 with a stay action (D17)
-        if agent in self.leaders:
-            return {d: n[d] for d in ("er", "ap", "lt")}
-        return {d: n[d] for d in ("dc", "ft", "td")}
+        keys = LEADER_DECISIONS if agent in self.leaders else FOLLOWER_DECISIONS
+        return {d: n[d] for d in keys}
 
     def _action_space(self, agent: str) -> gymnasium.spaces.Space:
         if self.action_layout == "factored":
@@ -163,28 +161,13 @@ class RLDCParallelEnv(ParallelEnv):
         return gymnasium.spaces.Discrete(spaces.follower_action_count(self.sim.M, n["ft"]))
 
     def _observation_space(self, agent: str) -> gymnasium.spaces.Dict:
-        sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
-        cell_L = (self.sim.Gc if sc.flat else sc.G) - 1
-        cell_F = (self.sim.Gc if sc.flat else sc.G * sc.l_over_q) - 1
-        pos_L = [(2 * M, cell_L), (N, M - 1)]
+        role = "leader" if agent in self.leaders else "follower"
         if self._features is not None:
-            dim = (
-                self._features.leader_dim if agent in self.leaders else self._features.follower_dim
-            )
-            parts = {}
-        elif agent in self.leaders:
-            level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
-            parts = {"er": [(M, level)], "ap": [(M, self.n_placements - 1)], "lt": pos_L}
+            dim = self._features.leader_dim if role == "leader" else self._features.follower_dim
+            highs = {}
         else:
-            parts = {
-                "dc": pos_L,
-                "ft": [(2 * N, cell_F), (N, M - 1)],
-                "td": [(2 * C, 1), (N, M - 1)],
-            }
-        out: dict[str, gymnasium.spaces.Space] = {
-            key: _int_box(np.concatenate([np.full(n, hi, dtype=np.int64) for n, hi in segs]))
-            for key, segs in parts.items()
-        }
+            highs = self._highs[role]
+        out: dict[str, gymnasium.spaces.Space] = {key: _int_box(hi) for key, hi in highs.items()}
         if self._features is not None:
             out["observation"] = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float32)
         if self.action_layout == "factored":
@@ -201,12 +184,11 @@ class RLDCParallelEnv(ParallelEnv):
 
     def _state_space(self) -> gymnasium.spaces.Box:
         sc, sim = self.sim.sc, self.sim
-        level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
         cell_L = (sim.Gc if sc.flat else sc.G) - 1
         highs = {
             "t": [sc.T],
             "energy": [sc.E_max] * sim.M,
-            "energy_level": [level] * sim.M,
+            "energy_level": [sc.energy_levels] * sim.M,
             "leader_cell": [cell_L] * (2 * sim.M),
             "follower_cell": [sim.Gc - 1] * (2 * sim.N),
             "leader_of": [sim.M - 1] * sim.N,
@@ -228,10 +210,10 @@ class RLDCParallelEnv(ParallelEnv):
             lkeys = fkeys = ("observation",)
         else:
             lo, fo = spaces.leader_observations(obs), spaces.follower_observations(obs)
-            lkeys, fkeys = LEADER_KEYS, FOLLOWER_KEYS
+            lkeys, fkeys = LEADER_DECISIONS, FOLLOWER_DECISIONS
         if self.action_layout == "factored":
-            lm = [obs[f"mask_{d}"][0].astype(np.int8) for d in modes.LEADER_DECISIONS]
-            fm = [obs[f"mask_{d}"][0].astype(np.int8) for d in modes.FOLLOWER_DECISIONS]
+            lm = [obs[SPECS[d].mask_key][0].astype(np.int8) for d in LEADER_DECISIONS]
+            fm = [obs[SPECS[d].mask_key][0].astype(np.int8) for d in FOLLOWER_DECISIONS]
         else:
             lm = spaces.leader_mask(obs)[0].astype(np.int8)
             fm = spaces.follower_mask(obs)[0].astype(np.int8)
@@ -257,8 +239,8 @@ class RLDCParallelEnv(ParallelEnv):
         out = {agent: dict(info) for agent in self.agents}
         if self._decision_rewards is not None:
             dr = self._decision_rewards(record) if record is not None else None
-            for agents, keys in ((self.leaders, modes.LEADER_DECISIONS),
-                                 (self.followers, modes.FOLLOWER_DECISIONS)):  # fmt: skip
+            for agents, keys in ((self.leaders, LEADER_DECISIONS),
+                                 (self.followers, FOLLOWER_DECISIONS)):  # fmt: skip
                 for i, agent in enumerate(agents):
                     if agent in out:
                         out[agent]["rewards"] = {
@@ -324,8 +306,8 @@ class RLDCParallelEnv(ParallelEnv):
         a_L = np.array([[self._action(a, actions[a]) for a in self.leaders]], dtype=np.int64)
         a_F = np.array([[self._action(a, actions[a]) for a in self.followers]], dtype=np.int64)
         if self.action_layout == "factored":  # (1, M, 3) and (1, N, 3)
-            sim_actions = {d: a_L[..., j] for j, d in enumerate(modes.LEADER_DECISIONS)}
-            sim_actions.update({d: a_F[..., j] for j, d in enumerate(modes.FOLLOWER_DECISIONS)})
+            sim_actions = {d: a_L[..., j] for j, d in enumerate(LEADER_DECISIONS)}
+            sim_actions.update({d: a_F[..., j] for j, d in enumerate(FOLLOWER_DECISIONS)})
         else:
             sim_actions = {
                 **spaces.decode_leader(a_L, self.n_placements),

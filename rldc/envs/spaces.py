@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from rldc.model.scenario import Scenario
+
 FT_TD = 8  # follower actions per DC choice: 4 moves x 2 delegation choices (no stay action)
 
 
@@ -78,6 +80,30 @@ def follower_mask(obs: dict[str, NDArray]) -> NDArray[np.bool_]:
     ft_any = ft[:, :, None, :] | switch[..., None]  # (B, N, M, n_ft)
     full = dc[..., None, None] & ft_any[..., None] & td[:, :, None, None, :]
     return full.reshape(B, N, M * 2 * ft.shape[-1])
+
+
+def observation_highs(sc: Scenario) -> tuple[dict[str, NDArray], dict[str, NDArray]]:
+    """Inclusive upper bounds (int64) of every printed observation entry, per decision: the
+    leaders' ``er``, ``ap``, ``lt`` and the followers' ``dc``, ``ft``, ``td`` (lower bounds are 0).
+
+    Leader cells lie in [0, G - 1] ([0, Gc - 1] when ``flat``), follower cells in [0, G l/q - 1]
+    ([0, Gc - 1]), energy levels in [0, ``sc.energy_levels``], placements in [0, P - 1], held
+    applications in {0, 1} and each follower's leader in [0, M - 1]."""
+    M, N, C = sc.M, sc.N, sc.C
+    lead_side = sc.Gc if sc.flat else sc.G
+    fol_side = sc.Gc if sc.flat else sc.G * sc.l_over_q
+
+    def full(n: int, hi: int) -> NDArray:
+        return np.full(n, hi, dtype=np.int64)
+
+    lt = np.concatenate([full(2 * M, lead_side - 1), full(N, M - 1)])
+    leader = {"er": full(M, sc.energy_levels), "ap": full(M, sc.n_placements - 1), "lt": lt}
+    follower = {
+        "dc": lt.copy(),
+        "ft": np.concatenate([full(2 * N, fol_side - 1), full(N, M - 1)]),
+        "td": np.concatenate([full(2 * C, 1), full(N, M - 1)]),
+    }
+    return leader, follower
 
 
 def leader_observations(obs: dict[str, NDArray]) -> dict[str, NDArray[np.int64]]:

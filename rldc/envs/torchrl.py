@@ -42,8 +42,6 @@ and ``RLDCTorchEnv(seed=s).reset()`` gives the same episode as ``env.set_seed(s)
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -51,13 +49,13 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from rldc.envs import modes, spaces
+from rldc.model.decisions import BY_ROLE, FOLLOWER_DECISIONS, LEADER_DECISIONS, ROLES, SPECS
 from rldc.model.scenario import Scenario
 from rldc.sim.simulator import Simulator
 
-LEADER_PARTS = ("er", "ap", "lt")
-FOLLOWER_PARTS = ("dc", "ft", "td")
-GROUPS = ("leader", "follower")
-DECISIONS = {"leader": modes.LEADER_DECISIONS, "follower": modes.FOLLOWER_DECISIONS}
+#: The TorchRL groups are the decision roles; per group, its decisions in action order.
+GROUPS = ROLES
+DECISIONS = BY_ROLE
 
 
 class RLDCTorchEnv(EnvBase):
@@ -123,7 +121,7 @@ class RLDCTorchEnv(EnvBase):
             return (*lead, n_g[g], *tail)
 
         if self._features is None:
-            lead_hi, fol_hi = self._observation_highs()
+            lead_hi, fol_hi = spaces.observation_highs(sc)
             self.leader_slices = _slices({k: len(v) for k, v in lead_hi.items()})
             self.follower_slices = _slices({k: len(v) for k, v in fol_hi.items()})
             highs = {"leader": np.concatenate(list(lead_hi.values())),
@@ -187,26 +185,6 @@ class RLDCTorchEnv(EnvBase):
         self._output(self._obs, record=None)  # attach the first masks
 
     # ------------------------------------------------------------------ helpers
-    def _observation_highs(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Upper bounds of every printed observation entry (all lower bounds are 0)."""
-        sc, M, N, C = self.sim.sc, self.sim.M, self.sim.N, self.sim.C
-        lead_side = self.sim.Gc if sc.flat else sc.G
-        fol_side = self.sim.Gc if sc.flat else sc.G * self.sim.L
-        level = math.ceil(sc.E_max / sc.E_unit - 1e-9)
-        who = np.full(N, M - 1)  # each follower's leader
-        lt = np.concatenate([np.full(2 * M, lead_side - 1), who])
-        lead = {
-            "er": np.full(M, level),
-            "ap": np.full(M, self.n_placements - 1),
-            "lt": lt,
-        }
-        fol = {
-            "dc": lt,
-            "ft": np.concatenate([np.full(2 * N, fol_side - 1), who]),
-            "td": np.concatenate([np.ones(2 * C), who]),
-        }
-        return lead, fol
-
     def _to_torch(self, x: np.ndarray) -> torch.Tensor:
         """A (1-or-B, ...) numpy array as a tensor of the env's batch shape (zero-copy on CPU)."""
         t = torch.from_numpy(np.ascontiguousarray(x[0] if self.unbatched else x))
@@ -221,8 +199,8 @@ class RLDCTorchEnv(EnvBase):
         fo = spaces.follower_observations(obs)
         f32 = np.float32
         return {
-            "leader": np.concatenate([lo[k] for k in LEADER_PARTS], axis=-1, dtype=f32),
-            "follower": np.concatenate([fo[k] for k in FOLLOWER_PARTS], axis=-1, dtype=f32),
+            "leader": np.concatenate([lo[k] for k in LEADER_DECISIONS], axis=-1, dtype=f32),
+            "follower": np.concatenate([fo[k] for k in FOLLOWER_DECISIONS], axis=-1, dtype=f32),
         }
 
     def _output(self, obs: dict[str, np.ndarray], record: dict | None) -> TensorDict:
@@ -255,7 +233,7 @@ class RLDCTorchEnv(EnvBase):
                 aspec[g, "action"].update_mask(mask)
             else:
                 for d in DECISIONS[g]:
-                    mask = self._to_torch(obs[f"mask_{d}"])
+                    mask = self._to_torch(obs[SPECS[d].mask_key])
                     out[d] = TensorDict({"action_mask": mask}, batch_size=gs)
                     aspec[g, d, "action"].update_mask(mask)
             if record is not None:

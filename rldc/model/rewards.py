@@ -11,6 +11,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from rldc.model.decisions import SPECS
 from rldc.model.scenario import Scenario
 
 AP_MODES = ("cumulative", "since_placement")
@@ -149,8 +150,8 @@ def decision_rewards(
     for d, own in printed.items():
         mode = modes[d]
         if mode == "team":
-            out[d] = team(rec, M if d in ("er", "lt") else N)
-        elif mode == "follower" or (mode == "swarm" and d in ("er", "lt")):
+            out[d] = team(rec, M if SPECS[d].role == "leader" else N)
+        elif mode == "follower" or (mode == "swarm" and SPECS[d].role == "leader"):
             out[d] = shared[mode]  # type: ignore[assignment]
         else:
             out[d] = own()

@@ -141,6 +141,12 @@ class Scenario:
         }  # fmt: skip
 
     @property
+    def energy_levels(self) -> int:
+        """Highest ER state: a full battery's energy level ceil(E_max / E_unit) (the level of an
+        energy E is ceil(E / E_unit), so the ER observation lies in [0, energy_levels])."""
+        return math.ceil(self.E_max / self.E_unit - 1e-9)
+
+    @property
     def cells_per_swarm(self) -> int:
         """Small cells in one large grid."""
         return self.l_over_q**2
