@@ -2,7 +2,7 @@
 
 Every method gets the same env-slot budget (``slots`` per episode x ``episodes``) on the paper
 scenario, ``seeds`` training seeds, and is evaluated greedily on the same ``eval`` episodes
-(``rldc.experiment.eval_seed(i)``). Per method: mean over seeds of the seed's mean evaluation
+(``rldc.run.seeds.eval_seed(i)``). Per method: mean over seeds of the seed's mean evaluation
 E^effi (bit/J), with a Student-t 95% interval over seeds. Usage::
 
     python examples/compare_iql.py --episodes 100 --seeds 0 1 2 --out runs/compare_iql

@@ -12,7 +12,7 @@ env.obs=features train.env_slots=30400 seed=1``): see ``Config`` below. ``env.*`
 options are ``Scenario`` keys. Logs TensorBoard events and ``metrics.csv`` under ``out`` with the
 project's tags (``charts/ee_episode``, ``eval/ee``, ``losses/<group>``; step = env-slots) and
 writes ``summary.json`` with the final evaluation (mean E^effi per evaluation episode, bit/J, on
-``rldc.experiment.eval_seed(i)``, the seeds ``rldc-train`` evaluates on).
+``rldc.run.seeds.eval_seed(i)``, the seeds ``rldc-train`` evaluates on).
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ from torchrl.objectives import DQNLoss, SoftUpdate, ValueEstimators
 
 from rldc.envs.torchrl import DECISIONS, GROUPS, RLDCTorchEnv
 from rldc.model.scenario import Scenario
-from rldc.run.experiment import eval_seed
 from rldc.run.logs import RunLogger
+from rldc.run.seeds import eval_seed
 
 
 @dataclass

@@ -87,7 +87,7 @@ def main() -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
-    hidden = tuple(int(h) for h in a.hidden.split(",") if h)
+    hidden = [int(h) for h in a.hidden.split(",") if h]
     D, A, B = a.obs_dim, a.n_actions, a.batch
     g = torch.Generator().manual_seed(0)
     rows: list[tuple[str, float, float]] = []
@@ -148,11 +148,11 @@ def main() -> None:
     # ------------------------------------------------------------------ replay
     data = [_batch(g, a.rows, D, A, dev) for _ in range(16)]
     heads = {
-        name: DQNHead(D, A, DQNConfig(**base, **kw), device=dev, seed=0)
-        for name, kw in (
-            ("trl", {"replay": "torchrl"}),
-            ("hand", {"replay": "ring"}),
-            ("mm", {"replay": "torchrl", "storage": "memmap"}),
+        name: DQNHead(D, A, DQNConfig(**base, **kw), device=dev, seed=0, replay=rep)
+        for name, rep, kw in (
+            ("trl", "torchrl", {}),
+            ("hand", "ring", {}),
+            ("mm", "torchrl", {"storage": "memmap"}),
         )
     }
     reps = {k: h._replay for k, h in heads.items()}
@@ -182,9 +182,7 @@ def main() -> None:
 
     # ------------------------------------------------------------------ head cycle
     cyc_heads = {
-        name: DQNHead(
-            D, A, DQNConfig(**{**base, "replay_ratio": a.replay_ratio, "replay": rep}), device=dev
-        )
+        name: DQNHead(D, A, DQNConfig(**base, replay_ratio=a.replay_ratio), device=dev, replay=rep)
         for name, rep in (("trl", "torchrl"), ("hand", "ring"))
     }
 
@@ -223,7 +221,7 @@ def _as_store(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
 
 
 def _hand_loss(head: DQNHead, b: dict[str, torch.Tensor]) -> torch.Tensor:
-    discount = (b["discount"] > 0).float() * head.cfg.gamma  # one-slot transitions
+    discount = (b["discount"] > 0).float() * head.cfg.sigma  # one-slot transitions
     y = head.td_target(b["reward"], b["next_obs"], b["next_mask"], discount)
     with torch.no_grad():
         q = head.net(b["obs"]).gather(1, b["action"][:, None]).squeeze(1)

@@ -49,10 +49,11 @@ TARGETS = {"tabular/paper": 2000.0, "dqn/paper": 1000.0, "dqn/large": 100.0}
 def _case(kind: str, scale: str, args: argparse.Namespace) -> dict:
     import torch
 
-    from rldc.algos.coordinator import DECISIONS, Coordinator
+    from rldc.algos.coordinator import Coordinator
     from rldc.algos.rules import random_valid
+    from rldc.learners.config import DQNConfig, TabularConfig
+    from rldc.model.decisions import DECISIONS
     from rldc.model.scenario import Scenario
-    from rldc.run.config import DQNLearnerConfig, TabularConfig
     from rldc.run.experiment import make_learner_factory
     from rldc.sim.simulator import Simulator
 
@@ -65,7 +66,7 @@ def _case(kind: str, scale: str, args: argparse.Namespace) -> dict:
         if kind == "tabular":
             lr = asdict(TabularConfig())
         else:
-            lr = asdict(DQNLearnerConfig())
+            lr = asdict(DQNConfig())
             lr["buffer_size"] = args.buffer
             lr["warmup"] = min(lr["warmup"], args.buffer)
         factory = make_learner_factory({"learner": lr, "seed": 0}, rng, args.device)

@@ -16,12 +16,13 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from rldc.algos.coordinator import Coordinator
+from rldc.model.decisions import DECISIONS
 from rldc.model.scenario import Scenario
-from rldc.run.experiment import ci95, eval_seed, run_episode
+from rldc.run.experiment import ci95, run_episode
+from rldc.run.seeds import eval_seed
 from rldc.sim.simulator import Simulator
 
 CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf" / "algo"
-DECISIONS = ("er", "ap", "lt", "dc", "ft", "td")
 
 
 def algo_sources(name: str) -> dict[str, str]:

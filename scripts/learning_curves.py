@@ -11,7 +11,7 @@ evaluation efficiency. Writes ``<out>.png`` (evaluation E^effi against environme
 over seeds and its 95% Student-t band) and ``<out>.md`` (per series: final eval E^effi, mean +-
 95% CI over seeds, the seeds, the budget, wall seconds per run, and the time to quality: wall
 seconds and env-slots until the mean curve first passes the line). Every run must use the same
-evaluation episodes (the common evaluation seeds of ``rldc.experiment.eval_seed``).
+evaluation episodes (the common evaluation seeds of ``rldc.run.seeds.eval_seed``).
 """
 
 from __future__ import annotations

@@ -12,10 +12,13 @@ import numpy as np
 import pytest
 import torch
 
-from rldc.algos.coordinator import DECISIONS, Coordinator, decisions_of
+from rldc.algos.coordinator import Coordinator
 from rldc.envs.features import FeatureEncoder
-from rldc.learners.deep import DQNLearner, decision_seed, make_dqn_factory
+from rldc.learners.deep import DQNLearner
+from rldc.model.decisions import DECISIONS, decisions_of
 from rldc.model.scenario import Scenario
+from rldc.run.experiment import make_learner_factory
+from rldc.run.seeds import decision_seed
 from rldc.sim.simulator import Simulator
 
 CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf"
@@ -26,6 +29,12 @@ SMALL = {
     "buffer_size": 2000,
     "replay_ratio": 4.0,
 }
+
+
+def make_dqn_factory(settings: dict, seed: int, device: str):
+    """The DQN learner factory a run with these learner settings and ``seed`` builds."""
+    c = {"learner": {"kind": "dqn", **settings}, "seed": seed}
+    return make_learner_factory(c, np.random.default_rng(0), device)
 
 
 def _rollout(sim: Simulator, coord: Coordinator, slots: int, epsilons=(0.0, 0.5, 1.0)):
@@ -213,8 +222,8 @@ def test_reward_normalisation_statistics() -> None:
     lr.update(s, a, r, s, m, active, done=False)
     assert lr.size() == 2
     assert lr.reward_rms() == pytest.approx(math.sqrt((9 + 16) / 2))
-    assert lr.head.cfg.reward_scale == pytest.approx(1.0 / lr.reward_rms())
-    none = DQNLearner("x", 2, 3, 4, {"hidden": [8], "reward_scale": 2.0}, reward_norm="none")
+    assert lr.head.reward_scale == pytest.approx(1.0 / lr.reward_rms())
+    none = DQNLearner("x", 2, 3, 4, {"hidden": [8], "reward_scale": 2.0, "reward_norm": "none"})
     none.update(s, a, r, s, m, active, done=False)
     assert none.reward_scale() == 2.0
 
@@ -291,6 +300,9 @@ def test_decision_seeds_differ_and_are_reproducible() -> None:
     assert len(set(seeds)) == len(seeds)
     assert seeds == [decision_seed(0, d) for d in DECISIONS]
     assert decision_seed(1, "er") != seeds[0]
+    # pinned: the values every recorded DQN run was trained with (seed 3)
+    pinned = [1576890651, 457190280, 960329833, 4253259675, 2746448868, 3746004709, 2942699056]
+    assert [decision_seed(3, d) for d in (*DECISIONS, "xx")] == pinned
 
 
 # ----------------------------------------------------------------------------- end to end

@@ -35,6 +35,13 @@ SMALL = {
 }
 
 
+def _head(obs_dim: int, n_actions: int, settings: dict, **kw) -> DQNHead:
+    """A head of ``settings`` (DQNConfig fields, plus the head's ``replay`` backend)."""
+    s = dict(settings)
+    replay = s.pop("replay", None)
+    return DQNHead(obs_dim, n_actions, DQNConfig(**s), replay=replay, **kw)
+
+
 def _random_batch(g: torch.Generator, n: int, obs_dim: int, n_actions: int) -> dict:
     mask = torch.rand(n, n_actions, generator=g) < 0.6
     mask[torch.arange(n), torch.randint(0, n_actions, (n,), generator=g)] = True
@@ -62,38 +69,44 @@ def _fill(head: DQNHead, calls: int, n: int, seed: int = 1) -> None:
     ("key", "value"),
     [
         ("batch_size", 0),
-        ("gamma", 1.5),
-        ("gamma", -0.1),
+        ("sigma", 1.5),
+        ("sigma", -0.1),
         ("lr", 0.0),
         ("target_tau", 0.0),
         ("target_tau", 1.5),
         ("buffer_size", 8),
         ("warmup", 10**9),
         ("hidden", (0,)),
-        ("eps_end", 2.0),
+        ("hidden", "64"),
         ("replay_ratio", -1.0),
-        ("replay", "nope"),
-        ("storage", "memmap"),
+        ("replay_ratio", 0.0),
+        ("storage", "disk"),
+        ("reward_norm", "max"),
+        ("view", -1),
+        ("epsilon", 1.5),
+        ("double", 1),
         ("huber_delta", 0.0),
         ("grad_clip", float("nan")),
         ("target_update_every", 0),
     ],
 )
 def test_config_validation_names_key(key: str, value: object) -> None:
-    with pytest.raises(ValueError, match=rf"DQNConfig\.{key}="):
+    with pytest.raises(ValueError, match=rf"^{key}=.*: must be "):
         DQNConfig(**{"batch_size": 16, key: value})
 
 
-def test_config_normalises_hidden_list() -> None:
-    assert DQNConfig(hidden=[8, 4]).hidden == (8, 4)
+def test_config_normalises_hidden_tuple() -> None:
+    assert DQNConfig(hidden=(8, 4)).hidden == [8, 4]
+    assert DQNHead(3, 2, DQNConfig(hidden=(8, 4))).hidden == (8, 4)
 
 
-def test_epsilon_schedule() -> None:
-    head = DQNHead(3, 2, DQNConfig(hidden=(4,), eps_start=1.0, eps_end=0.1, eps_decay_steps=100))
-    assert head.epsilon(0) == 1.0
-    assert head.epsilon(50) == pytest.approx(0.55)
-    assert head.epsilon(100) == pytest.approx(0.1)
-    assert head.epsilon(10**6) == pytest.approx(0.1)
+@pytest.mark.parametrize(
+    ("replay", "storage", "match"),
+    [("nope", "memory", r"replay='nope'"), ("ring", "memmap", r"storage='memmap' needs")],
+)
+def test_head_refuses_a_bad_replay_backend(replay: str, storage: str, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        DQNHead(3, 2, DQNConfig(hidden=[4], storage=storage), replay=replay)
 
 
 # ------------------------------------------------------------------------------------ acting
@@ -152,7 +165,7 @@ def _set_linear(head: DQNHead, w_online: list, b_online: list, w_t: list, b_t: l
 @pytest.mark.parametrize("double", [True, False])
 def test_masked_double_dqn_target_by_hand(double: bool) -> None:
     # Linear Q-nets (hidden=()) on 2-d obs, 3 actions: Q(s) = W s + b.
-    cfg = DQNConfig(hidden=(), gamma=0.5, reward_scale=2.0, double=double, batch_size=1)
+    cfg = DQNConfig(hidden=(), sigma=0.5, reward_scale=2.0, double=double, batch_size=1)
     head = DQNHead(2, 3, cfg)
     # online Q(s'=[1, 0]) = [1, 3, 2]; target Q(s'=[1, 0]) = [10, 20, 30]
     _set_linear(head, [[1, 0], [3, 0], [2, 0]], [0, 0, 0], [[10, 0], [20, 0], [30, 0]], [0, 0, 0])
@@ -180,7 +193,7 @@ def test_masked_double_dqn_target_by_hand(double: bool) -> None:
 
 
 def test_store_discount_is_gamma_to_the_steps() -> None:
-    head = DQNHead(2, 2, DQNConfig(hidden=(), gamma=0.5, batch_size=1, buffer_size=8, warmup=1))
+    head = DQNHead(2, 2, DQNConfig(hidden=(), sigma=0.5, batch_size=1, buffer_size=8, warmup=1))
     n = 4
     head.store(
         torch.zeros(n, 2), torch.zeros(n, dtype=torch.int64), torch.zeros(n), torch.zeros(n, 2),
@@ -198,7 +211,7 @@ def test_store_discount_is_gamma_to_the_steps() -> None:
 
 
 def test_first_update_loss_by_hand() -> None:
-    cfg = DQNConfig(hidden=(), gamma=0.5, batch_size=1, buffer_size=1, warmup=1, replay_ratio=1.0)
+    cfg = DQNConfig(hidden=(), sigma=0.5, batch_size=1, buffer_size=1, warmup=1, replay_ratio=1.0)
     head = DQNHead(2, 3, cfg)
     _set_linear(head, [[1, 0], [3, 0], [2, 0]], [0, 0, 0], [[10, 0], [20, 0], [30, 0]], [0, 0, 0])
     # Q(s=[0, 1], a=0) = 0; target = 1 + 0.5 * Q_t(s', argmax_online valid) = 1 + 0.5 * 20 = 11
@@ -271,7 +284,6 @@ def test_contextual_bandit_learns_optimal_masked_policy() -> None:
     best = rewards.masked_fill(~masks, -1e9).argmax(1)  # [0, 1, 3, 2]
     cfg = DQNConfig(
         hidden=(32,), lr=5e-3, batch_size=64, buffer_size=2048, warmup=128, replay_ratio=4.0,
-        eps_decay_steps=300,
     )  # fmt: skip
     head = DQNHead(4, 4, cfg, seed=7)
     g = torch.Generator().manual_seed(7)
@@ -279,7 +291,7 @@ def test_contextual_bandit_learns_optimal_masked_policy() -> None:
     for step in range(500):
         s = torch.randint(0, 4, (n,), generator=g)
         obs = F.one_hot(s, 4).float()
-        a = head.act(obs, masks[s], head.epsilon(step))
+        a = head.act(obs, masks[s], 1.0 - 0.95 * min(step / 300, 1.0))  # 1 -> 0.05 in 300
         assert bool(masks[s, a].all())
         r = rewards[s, a] + 0.1 * torch.randn(n, generator=g)
         head.store(obs, a, r, obs, masks[s], torch.ones(n, dtype=torch.bool))
@@ -295,7 +307,7 @@ def test_contextual_bandit_learns_optimal_masked_policy() -> None:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_warmup_returns_none(backend: dict) -> None:
-    head = DQNHead(3, 2, DQNConfig(**{**SMALL, "warmup": 100, **backend}))
+    head = _head(3, 2, {**SMALL, "warmup": 100, **backend})
     g = torch.Generator().manual_seed(0)
     for _ in range(9):
         head.store(**_random_batch(g, 10, 3, 2))
@@ -323,7 +335,7 @@ def test_fractional_replay_ratio_schedule() -> None:
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_replay_bounded_keeps_newest(backend: dict) -> None:
     cap = 64
-    head = DQNHead(1, 2, DQNConfig(**{**SMALL, "batch_size": 8, "buffer_size": cap, **backend}))
+    head = _head(1, 2, {**SMALL, "batch_size": 8, "buffer_size": cap, **backend})
     ids = torch.arange(3 * cap, dtype=torch.float32)
     for chunk in ids.split(24):  # 24 does not divide 64: wraps mid-chunk
         k = chunk.numel()
@@ -350,8 +362,7 @@ def test_replay_bounded_keeps_newest(backend: dict) -> None:
 def test_backends_give_identical_training(device: str) -> None:
     outs = []
     for backend in ({"replay": "ring"}, {"replay": "torchrl"}):
-        cfg = DQNConfig(**{**SMALL, "buffer_size": 100, **backend})
-        head = DQNHead(4, 3, cfg, device=device, seed=11)
+        head = _head(4, 3, {**SMALL, "buffer_size": 100, **backend}, device=device, seed=11)
         g = torch.Generator().manual_seed(4)
         res = []
         for _ in range(12):
@@ -366,7 +377,7 @@ def test_backends_give_identical_training(device: str) -> None:
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_global_rng_untouched_and_seed_determinism(backend: dict, device: str) -> None:
     def run() -> tuple:
-        head = DQNHead(4, 3, DQNConfig(**{**SMALL, **backend}), device=device, seed=9)
+        head = _head(4, 3, {**SMALL, **backend}, device=device, seed=9)
         g = torch.Generator().manual_seed(2)
         acts, res = [], []
         for _ in range(6):
@@ -394,8 +405,8 @@ def test_global_rng_untouched_and_seed_determinism(backend: dict, device: str) -
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_checkpoint_round_trip(backend: dict, device: str) -> None:
-    cfg = DQNConfig(**{**SMALL, "replay_ratio": 1.6, **backend})
-    head = DQNHead(5, 4, cfg, device=device, seed=1)
+    settings = {**SMALL, "replay_ratio": 1.6, **backend}
+    head = _head(5, 4, settings, device=device, seed=1)
     _fill(head, 10, 16)
     for _ in range(10):
         head.update()
@@ -404,9 +415,7 @@ def test_checkpoint_round_trip(backend: dict, device: str) -> None:
     buf.seek(0)
     state = torch.load(buf, weights_only=True)
 
-    other = DQNHead(
-        5, 4, cfg, device=device, seed=12345
-    )  # different seed: everything must come from `state`
+    other = _head(5, 4, settings, device=device, seed=12345)  # everything must come from `state`
     other.load_state_dict(state)
     g = torch.Generator().manual_seed(8)
     b = _random_batch(g, 64, 5, 4)

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from rldc.model.decisions import DECISIONS
+
 try:  # hydra is a dependency of the project; the callback base is only a convenience
     from hydra.experimental.callback import Callback as _HydraCallback
 except ImportError:  # pragma: no cover
@@ -65,7 +67,6 @@ ALGO_LABELS = {
     "random": "Random",
 }
 ALGO_ORDER = ("rldc", "fixed_swarm", "no_swarm", "greedy", "random")
-DECISIONS = ("er", "ap", "lt", "dc", "ft", "td")
 FULL_LABEL = "full RLDC"
 
 # Two-sided 95% quantiles of Student's t (df 1..30, then 40, 60, 120, infinity).
@@ -976,7 +977,8 @@ def deviation_study(
     generator seeds as rldc.experiment.evaluate; the gap is the paired mean of after - before
     with a 95% t interval over evaluation episodes. Trained tables are restored between decisions.
     """
-    from rldc.run.experiment import EVAL_SEED, eval_seed, run_episode, train_seed
+    from rldc.run.experiment import run_episode
+    from rldc.run.seeds import eval_seed, eval_stream_state, train_seed
     from rldc.sim.simulator import Simulator
 
     c, sim, coord, rngs, state = load_trained(run_dir)
@@ -1004,7 +1006,7 @@ def deviation_study(
         own, ee, active = [], [], 0
         for i in range(eval_episodes):
             for j, r in enumerate(rngs.values()):
-                r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
+                r.bit_generator.state = eval_stream_state(i, j)
             w.reset_record()
             res = run_episode(esim, ecoord, seed=eval_seed(i), epsilon=0.0, learn=True)
             own.append(w.reward_sum / T)

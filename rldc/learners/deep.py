@@ -1,10 +1,10 @@
 """Deep RLDC: the ``Learner`` protocol of rldc.algos.coordinator over one DQN head per decision.
 
-``make_dqn_factory(cfg, seed, device)`` (called by ``rldc.experiment.make_learner_factory`` for
-``learner.kind == "dqn"``) returns a :class:`DQNFactory`: calling it with ``(decision, sim)``
-builds a :class:`DQNLearner` for that decision, and its :meth:`DQNFactory.state_fn` turns an
-observation into the per-decision feature arrays of :mod:`rldc.envs.features` (the trainer
-hands it to the Coordinator in place of the paper's integer states).
+``DQNConfig.make(...)`` (:mod:`rldc.learners.config`) returns a :class:`DQNFactory`: calling it
+with ``(decision, sim)`` builds a :class:`DQNLearner` for that decision, and its
+:meth:`DQNFactory.state_fn` turns an observation into the per-decision feature arrays of
+:mod:`rldc.envs.features` (the trainer hands it to the Coordinator in place of the paper's
+integer states).
 
 A :class:`DQNLearner` owns one :class:`rldc.learners.dqn.DQNHead` shared by all agents of its
 decision: ``act`` flattens the ``(B, n_agents)`` rows into one batch (masks respected), ``update``
@@ -16,15 +16,13 @@ Reward normalisation (docs/deep.md): the replay holds raw rewards; the TD target
 reward this learner has seen (exact running moments, part of the state dict), so r^ER in
 {-10, 0, 1}, bit/J rewards up to ~1e4 and cumulative task counts all train at unit scale with
 the same lr and Huber threshold. Changing ``rms`` rescales all stored rewards consistently, since
-the scale is applied when a batch is sampled. ``reward_norm: none`` in the learner cfg (an
-optional key) disables it.
+the scale is applied when a batch is sampled. ``reward_norm: none`` disables it.
 """
 
 from __future__ import annotations
 
 import math
-import zlib
-from dataclasses import asdict
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -32,58 +30,26 @@ import torch
 from numpy.typing import NDArray
 
 from rldc.envs.features import FeatureEncoder
-from rldc.learners.dqn import DQNConfig, DQNHead
-from rldc.sim.simulator import Simulator
+from rldc.learners.config import DQNConfig, SeedOf, learner_config
+from rldc.learners.dqn import DQNHead
 
-__all__ = ["DQNFactory", "DQNLearner", "dqn_config", "make_dqn_factory"]
+__all__ = ["DQNFactory", "DQNLearner"]
 
 _FORMAT = 1
-_ORDER = ("er", "ap", "lt", "dc", "ft", "td")
-REWARD_NORMS = ("rms", "none")
+Sim = Any  # the simulator the features are read from (rldc.envs faces hold one as ``sim``)
 
 
-def _defaults() -> dict[str, Any]:
-    from rldc.run.config import DQNLearnerConfig
-
-    return asdict(DQNLearnerConfig())
-
-
-def dqn_config(cfg: dict[str, Any]) -> DQNConfig:
-    """The head's DQNConfig from a learner cfg dict (keys of rldc.config.DQNLearnerConfig;
-    missing keys take its defaults). ``sigma`` is the discount; ``storage: memmap`` selects the
-    torchrl replay backend (the only one offering it), otherwise the ring buffer."""
-    c = {**_defaults(), **dict(cfg)}
-    storage = str(c["storage"])
-    return DQNConfig(
-        hidden=tuple(int(h) for h in c["hidden"]),
-        lr=float(c["lr"]),
-        gamma=float(c["sigma"]),
-        batch_size=int(c["batch_size"]),
-        buffer_size=int(c["buffer_size"]),
-        warmup=int(c["warmup"]),
-        replay_ratio=float(c["replay_ratio"]),
-        target_tau=float(c["target_tau"]),
-        target_update_every=int(c["target_update_every"]),
-        grad_clip=float(c["grad_clip"]),
-        huber_delta=float(c["huber_delta"]),
-        double=bool(c["double"]),
-        dueling=bool(c["dueling"]),
-        reward_scale=float(c["reward_scale"]),
-        replay="torchrl" if storage == "memmap" else "ring",
-        storage=storage,
-    )
-
-
-def decision_seed(seed: int, name: str) -> int:
-    """Seed of one decision's head: independent streams per decision, reproducible per run."""
-    idx = _ORDER.index(name) if name in _ORDER else 6 + zlib.crc32(name.encode())
-    return int(np.random.SeedSequence([int(seed), idx]).generate_state(1)[0])
+def _dqn_config(cfg: DQNConfig | Mapping[str, Any]) -> DQNConfig:
+    """A DQNConfig, or one from a mapping of its settings (missing keys take the defaults)."""
+    if isinstance(cfg, DQNConfig):
+        return cfg
+    out = learner_config({"kind": "dqn", **dict(cfg)})
+    assert isinstance(out, DQNConfig)
+    return out
 
 
 class DQNLearner:
     """One decision's learner: a DQN head shared by its ``n_agents`` agents (Learner protocol)."""
-
-    checkpoint_replay: bool = True  # False: checkpoints omit the replay contents (much smaller)
 
     def __init__(
         self,
@@ -91,22 +57,20 @@ class DQNLearner:
         n_agents: int,
         n_actions: int,
         obs_dim: int,
-        cfg: dict[str, Any] | DQNConfig,
+        cfg: DQNConfig | Mapping[str, Any],
         *,
         seed: int = 0,
         device: str | torch.device = "cpu",
-        reward_norm: str = "rms",
     ) -> None:
-        if reward_norm not in REWARD_NORMS:
-            raise ValueError(f"learner.reward_norm={reward_norm!r}: must be one of {REWARD_NORMS}")
         self.name = name
         self.n_agents = int(n_agents)
         self.n_actions = int(n_actions)
         self.obs_dim = int(obs_dim)
-        hcfg = cfg if isinstance(cfg, DQNConfig) else dqn_config(cfg)
+        hcfg = _dqn_config(cfg)
         self.head = DQNHead(self.obs_dim, self.n_actions, hcfg, device=device, seed=int(seed))
         self.base_scale = float(hcfg.reward_scale)
-        self.reward_norm = reward_norm
+        self.reward_norm = hcfg.reward_norm
+        self.checkpoint_replay = hcfg.checkpoint_replay  # False: checkpoints omit the replay
         self._sum_sq = 0.0  # running second moment of the active rewards seen
         self._count = 0
 
@@ -195,7 +159,7 @@ class DQNLearner:
                 raise ValueError(f"{d}: non-finite reward")
             self._sum_sq += float(np.dot(r, r))
             self._count += int(r.size)
-            self.head.cfg.reward_scale = self.reward_scale()
+            self.head.reward_scale = self.reward_scale()
             a = np.asarray(action).reshape(-1)[idx]
             self.head.store(
                 torch.from_numpy(np.ascontiguousarray(rows[idx], dtype=np.float32)),
@@ -255,51 +219,41 @@ class DQNLearner:
         rn = d["reward_norm"]
         self._sum_sq = float(rn["sum_sq"])
         self._count = int(rn["count"])
-        self.head.cfg.reward_scale = self.reward_scale()
+        self.head.reward_scale = self.reward_scale()
 
 
 class DQNFactory:
-    """Builds one :class:`DQNLearner` per learned decision; ``state_fn`` gives their features."""
+    """Builds one :class:`DQNLearner` per learned decision; ``state_fn`` gives their features.
+    Built by :meth:`rldc.learners.config.DQNConfig.make`; ``seed_of(name)`` seeds a decision's
+    head."""
 
-    def __init__(self, cfg: dict[str, Any], seed: int, device: str = "cpu") -> None:
-        self.cfg = {**_defaults(), **dict(cfg)}
-        self.seed = int(seed)
+    def __init__(self, cfg: DQNConfig, seed_of: SeedOf, device: str = "cpu") -> None:
+        self.cfg = cfg
+        self.seed_of = seed_of
         self.device = device
-        self.view = int(self.cfg["view"])
-        self.reward_norm = str(self.cfg.get("reward_norm", "rms"))
-        self.head_cfg = dqn_config(self.cfg)  # validates once, before any learner is built
-        self.checkpoint_replay = bool(self.cfg.get("checkpoint_replay", True))
-        self._enc: dict[int, tuple[Simulator, FeatureEncoder]] = {}
+        self._enc: dict[int, tuple[Sim, FeatureEncoder]] = {}
 
-    def encoder(self, sim: Simulator) -> FeatureEncoder:
+    def encoder(self, sim: Sim) -> FeatureEncoder:
         """The feature encoder of ``sim`` (built once per simulator: training and evaluation)."""
         hit = self._enc.get(id(sim))
         if hit is None or hit[0] is not sim:
-            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim, self.view))
+            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim, self.cfg.view))
         return hit[1]
 
     def state_fn(
-        self, obs: dict[str, np.ndarray], sim: Simulator, role: str | None = None
+        self, obs: dict[str, np.ndarray], sim: Sim, role: str | None = None
     ) -> dict[str, np.ndarray]:
         """Per-decision features (B, n_agents, F) of an observation (one role's, or all)."""
         return self.encoder(sim)(obs, role)
 
-    def __call__(self, decision: Any, sim: Simulator) -> DQNLearner:
+    def __call__(self, decision: Any, sim: Sim) -> DQNLearner:
         enc = self.encoder(sim)
-        learner = DQNLearner(
+        return DQNLearner(
             decision.name,
             decision.n_agents,
             decision.n_actions,
             enc.dims[decision.name],
-            self.head_cfg,
-            seed=decision_seed(self.seed, decision.name),
+            self.cfg,
+            seed=self.seed_of(decision.name),
             device=self.device,
-            reward_norm=self.reward_norm,
         )
-        learner.checkpoint_replay = self.checkpoint_replay
-        return learner
-
-
-def make_dqn_factory(cfg: dict[str, Any], seed: int, device: str = "cpu") -> DQNFactory:
-    """Entry point used by rldc.run.experiment for ``learner.kind == "dqn"``."""
-    return DQNFactory(cfg, seed, device)

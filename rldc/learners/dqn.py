@@ -52,124 +52,24 @@ import copy
 import math
 import warnings
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rldc.learners.config import DQNConfig
+
 __all__ = ["DQNConfig", "DQNHead", "torchrl_reference_loss"]
 
 _REPLAYS = ("ring", "torchrl")
-_STORAGES = ("memory", "memmap")
 _KEYS = ("obs", "action", "reward", "next_obs", "next_mask", "discount")
 _FORMAT = 2  # 2: replay rows hold a per-row discount instead of done
 
 
-@dataclass
-class DQNConfig:
-    """Hyper-parameters of one :class:`DQNHead` (validated on construction and by the head)."""
-
-    hidden: tuple[int, ...] = (256, 256)
-    """Widths of the hidden Linear+ReLU layers (``()`` gives a linear Q-function)."""
-    lr: float = 5e-4
-    """Adam learning rate."""
-    gamma: float = 0.9
-    """Discount factor (the paper's sigma)."""
-    batch_size: int = 256
-    """Transitions per gradient step (sampled uniformly with replacement)."""
-    buffer_size: int = 100_000
-    """Replay capacity in transitions (per learner type); the oldest are overwritten."""
-    warmup: int = 1_000
-    """Transitions stored before the first gradient step."""
-    replay_ratio: float = 4.0
-    """Gradient samples per stored transition (steps = stored * replay_ratio / batch_size)."""
-    target_tau: float = 0.01
-    """Polyak factor: target <- (1 - tau) target + tau online; 1.0 gives hard copies."""
-    target_update_every: int = 1
-    """Gradient steps between target updates."""
-    grad_clip: float = 10.0
-    """Max global L2 norm of the gradient (``math.inf`` disables clipping)."""
-    huber_delta: float = 1.0
-    """Huber loss threshold (``F.huber_loss(delta=...)``)."""
-    double: bool = True
-    """Double DQN: next action from the online net, its value from the target net."""
-    dueling: bool = False
-    """Dueling network (value and advantage streams over a shared trunk)."""
-    eps_start: float = 1.0
-    """Exploration rate at step 0."""
-    eps_end: float = 0.05
-    """Exploration rate after ``eps_decay_steps``."""
-    eps_decay_steps: int = 20_000
-    """Length of the linear epsilon schedule, in caller-given (environment) steps."""
-    reward_scale: float = 1.0
-    """Rewards are multiplied by this in the TD target."""
-    replay: str = "ring"
-    """Replay backend: ``"ring"`` (hand-written torch ring buffer) or ``"torchrl"``."""
-    storage: str = "memory"
-    """``"memory"`` (on the head's device) or ``"memmap"`` (host files; needs replay="torchrl")."""
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.hidden, (str, bytes)):
-            try:
-                self.hidden = tuple(self.hidden)
-            except TypeError:
-                pass
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first invalid field, its value and the allowed range."""
-        h = self.hidden
-        if not isinstance(h, tuple) or not all(_is_int(w) and w >= 1 for w in h):
-            _bad("hidden", h, "a tuple of ints >= 1")
-        _check_real("lr", self.lr, "> 0", lambda v: v > 0)
-        _check_real("gamma", self.gamma, "[0, 1]", lambda v: 0 <= v <= 1)
-        _check_int("batch_size", self.batch_size, 1)
-        _check_int("buffer_size", self.buffer_size, 1)
-        if self.buffer_size < self.batch_size:
-            _bad("buffer_size", self.buffer_size, f">= batch_size ({self.batch_size})")
-        _check_int("warmup", self.warmup, 0)
-        if self.warmup > self.buffer_size:
-            _bad("warmup", self.warmup, f"[0, buffer_size ({self.buffer_size})]")
-        _check_real("replay_ratio", self.replay_ratio, ">= 0", lambda v: v >= 0)
-        _check_real("target_tau", self.target_tau, "(0, 1]", lambda v: 0 < v <= 1)
-        _check_int("target_update_every", self.target_update_every, 1)
-        _check_real("grad_clip", self.grad_clip, "> 0 (inf disables)", lambda v: v > 0, True)
-        _check_real("huber_delta", self.huber_delta, "> 0", lambda v: v > 0)
-        if not isinstance(self.double, bool):
-            _bad("double", self.double, "a bool")
-        if not isinstance(self.dueling, bool):
-            _bad("dueling", self.dueling, "a bool")
-        _check_real("eps_start", self.eps_start, "[0, 1]", lambda v: 0 <= v <= 1)
-        _check_real("eps_end", self.eps_end, "[0, 1]", lambda v: 0 <= v <= 1)
-        _check_int("eps_decay_steps", self.eps_decay_steps, 0)
-        _check_real("reward_scale", self.reward_scale, "finite", lambda v: True)
-        if self.replay not in _REPLAYS:
-            _bad("replay", self.replay, f"one of {_REPLAYS}")
-        if self.storage not in _STORAGES:
-            _bad("storage", self.storage, f"one of {_STORAGES}")
-        if self.storage == "memmap" and self.replay != "torchrl":
-            _bad("storage", self.storage, "'memory' unless replay='torchrl'")
-
-
-def _bad(name: str, value: object, allowed: str) -> None:
-    raise ValueError(f"DQNConfig.{name}={value!r} is invalid: allowed {allowed}")
-
-
 def _is_int(v: object) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _check_int(name: str, v: object, lo: int) -> None:
-    if not _is_int(v) or v < lo:
-        _bad(name, v, f"an int >= {lo}")
-
-
-def _check_real(name: str, v: object, allowed: str, ok: Any, allow_inf: bool = False) -> None:
-    real = isinstance(v, (int, float)) and not isinstance(v, bool)
-    if not real or math.isnan(v) or (math.isinf(v) and not allow_inf) or not ok(v):
-        _bad(name, v, allowed)
 
 
 class _Dueling(nn.Module):
@@ -378,9 +278,12 @@ class DQNHead:
     Args:
         obs_dim: length of one agent's observation vector.
         n_actions: size of the (per-agent) discrete action space.
-        cfg: hyper-parameters.
+        cfg: hyper-parameters (:class:`rldc.learners.config.DQNConfig`, validated when built;
+            ``sigma`` is the discount; the exploration settings are the caller's).
         device: where the networks (and, unless ``storage="memmap"``, the replay) live.
         seed: seeds the network initialisation, exploration and replay sampling.
+        replay: the replay backend, ``"ring"`` or ``"torchrl"`` (bit-identical; default: ring,
+            or torchrl with ``storage="memmap"``, the only backend offering it).
     """
 
     def __init__(
@@ -391,6 +294,7 @@ class DQNHead:
         *,
         device: str | torch.device = "cpu",
         seed: int = 0,
+        replay: str | None = None,
     ) -> None:
         if not _is_int(obs_dim) or obs_dim < 1:
             raise ValueError(f"obs_dim={obs_dim!r} is invalid: allowed an int >= 1")
@@ -398,8 +302,17 @@ class DQNHead:
             raise ValueError(f"n_actions={n_actions!r} is invalid: allowed an int >= 1")
         if not _is_int(seed) or seed < 0:
             raise ValueError(f"seed={seed!r} is invalid: allowed an int >= 0")
-        cfg.validate()
+        if replay is None:
+            replay = "torchrl" if cfg.storage == "memmap" else "ring"
+        if replay not in _REPLAYS:
+            raise ValueError(f"replay={replay!r}: must be one of {list(_REPLAYS)}")
+        if cfg.storage == "memmap" and replay != "torchrl":
+            raise ValueError(f"replay={replay!r}: storage='memmap' needs replay='torchrl'")
         self.cfg = copy.deepcopy(cfg)
+        self.replay = replay
+        self.hidden = tuple(cfg.hidden)
+        #: factor applied to rewards in the TD target (DQNLearner sets it from the reward RMS)
+        self.reward_scale = float(cfg.reward_scale)
         self.obs_dim = obs_dim
         self.n_actions = n_actions
         self.device = torch.device(device)
@@ -407,9 +320,9 @@ class DQNHead:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             if self.cfg.dueling:
-                net = _Dueling(obs_dim, n_actions, self.cfg.hidden)
+                net = _Dueling(obs_dim, n_actions, self.hidden)
             else:
-                net = _mlp(obs_dim, n_actions, self.cfg.hidden)
+                net = _mlp(obs_dim, n_actions, self.hidden)
         self.net = net.to(self.device)
         self.target = copy.deepcopy(self.net).requires_grad_(False)
         self.optim = torch.optim.Adam(self.net.parameters(), lr=self.cfg.lr)
@@ -418,7 +331,7 @@ class DQNHead:
         self._act_gen = torch.Generator(device=self.device).manual_seed(seed)
         replay_dev = torch.device("cpu") if self.cfg.storage == "memmap" else self.device
         replay_gen = torch.Generator(device=replay_dev).manual_seed(seed + 0x9E3779B9)
-        if self.cfg.replay == "ring":
+        if self.replay == "ring":
             self._replay: _RingReplay | _TorchRLReplay = _RingReplay(
                 self.cfg.buffer_size, self.device, replay_gen
             )
@@ -432,14 +345,6 @@ class DQNHead:
         self._scheduled_done = 0  # scheduled gradient steps already run
 
     # ----------------------------------------------------------------------------- acting
-
-    def epsilon(self, step: int) -> float:
-        """Linear schedule eps_start -> eps_end over ``eps_decay_steps`` caller steps."""
-        c = self.cfg
-        if c.eps_decay_steps == 0 or step >= c.eps_decay_steps:
-            return float(c.eps_end)
-        frac = max(step, 0) / c.eps_decay_steps
-        return float(c.eps_start + frac * (c.eps_end - c.eps_start))
 
     def _check_obs_mask(self, obs: torch.Tensor, mask: torch.Tensor) -> None:
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
@@ -518,11 +423,11 @@ class DQNHead:
             if t.shape != (n,):
                 raise ValueError(f"{name} must have shape ({n},), got {tuple(t.shape)}")
         if steps is None:
-            discount = torch.full((n,), self.cfg.gamma, dtype=torch.float32)
+            discount = torch.full((n,), self.cfg.sigma, dtype=torch.float32)
         else:
             if steps.shape != (n,) or steps.dtype.is_floating_point or bool((steps < 1).any()):
                 raise ValueError(f"steps must be an integer tensor of shape ({n},), >= 1")
-            discount = torch.pow(torch.tensor(self.cfg.gamma, dtype=torch.float64), steps)
+            discount = torch.pow(torch.tensor(self.cfg.sigma, dtype=torch.float64), steps)
             discount = discount.float()
         discount = torch.where(done.cpu().bool(), torch.zeros_like(discount), discount.cpu())
         if action.dtype.is_floating_point or action.dtype == torch.bool:
@@ -573,7 +478,7 @@ class DQNHead:
         a_star = sel.masked_fill(~next_mask, float("-inf")).argmax(1, keepdim=True)
         boot = q_t.gather(1, a_star).squeeze(1)
         boot = torch.where(next_mask.any(1), boot, torch.zeros_like(boot))
-        return reward * self.cfg.reward_scale + discount * boot
+        return reward * self.reward_scale + discount * boot
 
     def _grad_step(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         y = self.td_target(b["reward"], b["next_obs"], b["next_mask"], b["discount"])
@@ -630,7 +535,7 @@ class DQNHead:
             "format": _FORMAT,
             "obs_dim": self.obs_dim,
             "n_actions": self.n_actions,
-            "hidden": tuple(self.cfg.hidden),
+            "hidden": self.hidden,
             "config": asdict(self.cfg),
             "net": _clone_tree(self.net.state_dict()),
             "target": _clone_tree(self.target.state_dict()),
@@ -655,17 +560,17 @@ class DQNHead:
         for name, mine in (
             ("obs_dim", self.obs_dim),
             ("n_actions", self.n_actions),
-            ("hidden", tuple(self.cfg.hidden)),
+            ("hidden", self.hidden),
         ):
             theirs = tuple(d[name]) if name == "hidden" else d[name]
             if theirs != mine:
                 raise ValueError(
                     f"checkpoint {name}={theirs!r} does not match this head's {mine!r}"
                 )
-        if d["replay"]["backend"] != self.cfg.replay:
+        if d["replay"]["backend"] != self.replay:
             raise ValueError(
                 f"checkpoint replay={d['replay']['backend']!r} does not match this head's "
-                f"{self.cfg.replay!r}"
+                f"{self.replay!r}"
             )
         if "data" in d["replay"]:
             _check_capacity(self.cfg.buffer_size, d["replay"]["data"]["capacity"])
@@ -723,9 +628,9 @@ def torchrl_reference_loss(head: DQNHead) -> Any:
             double_dqn=True,
             action_space="categorical",
         )
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=head.cfg.gamma)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=head.cfg.sigma)
     _copy_target(loss, head)
-    scale = head.cfg.reward_scale
+    scale = head.reward_scale
 
     def loss_fn(b: dict[str, torch.Tensor]) -> torch.Tensor:
         n = b["obs"].shape[0]

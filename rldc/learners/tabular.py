@@ -8,14 +8,15 @@ row of Q values; rows are created only when an agent is updated in that state.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
+from rldc.learners.config import TabularConfig
+
 JOINT_LIMIT = 10_000
 """Largest joint action space (``n_actions ** n_agents``) accepted with ``q_over="joint"``."""
-
-_Q_OVER = ("independent", "joint")
 
 
 class TabularQ:
@@ -42,12 +43,7 @@ class TabularQ:
     ) -> None:
         _check_int("n_agents", n_agents)
         _check_int("n_actions", n_actions)
-        if not 0.0 < beta <= 1.0:
-            raise ValueError(f"beta={beta!r} must lie in (0, 1]")
-        if not 0.0 <= sigma <= 1.0:
-            raise ValueError(f"sigma={sigma!r} must lie in [0, 1]")
-        if q_over not in _Q_OVER:
-            raise ValueError(f"q_over={q_over!r} must be one of {_Q_OVER}")
+        TabularConfig(beta=beta, sigma=sigma, q_over=q_over)  # the settings' one range check
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         joint_size = int(n_actions) ** int(n_agents)
@@ -283,10 +279,10 @@ class TabularQ:
                 new[k] = row
             new_tables.append(new)
         beta, sigma = float(d.get("beta", self.beta)), float(d.get("sigma", self.sigma))
-        if not 0.0 < beta <= 1.0:
-            raise ValueError(f"state dict beta={beta!r} must lie in (0, 1]")
-        if not 0.0 <= sigma <= 1.0:
-            raise ValueError(f"state dict sigma={sigma!r} must lie in [0, 1]")
+        try:
+            TabularConfig(beta=beta, sigma=sigma, q_over=self.q_over)
+        except ValueError as err:
+            raise ValueError(f"state dict {err}") from None
         self._tables = new_tables
         self.beta, self.sigma = beta, sigma
 
@@ -415,6 +411,24 @@ class TabularLearner:
         d = dict(d)
         d["tables"] = [_unpack(t) for t in d["tables"]]
         self.q.load_state_dict(d)
+
+
+class TabularFactory:
+    """Builds one :class:`TabularLearner` per learned decision (all sharing the learners'
+    generator ``rng``); ``state_fn`` gives their integer states (``learner.state``). Built by
+    :meth:`rldc.learners.config.TabularConfig.make`."""
+
+    def __init__(
+        self, cfg: TabularConfig, rng: np.random.Generator, state_fn: Callable[..., Any]
+    ) -> None:
+        self.cfg, self.rng, self.state_fn = cfg, rng, state_fn
+
+    def __call__(self, decision: Any, sim: Any) -> TabularLearner:
+        c = self.cfg
+        return TabularLearner(
+            decision.n_agents, decision.n_actions, beta=c.beta, sigma=c.sigma, q_over=c.q_over,
+            rng=self.rng,
+        )  # fmt: skip
 
 
 def _pack(table: dict[bytes, np.ndarray]) -> dict[str, np.ndarray]:

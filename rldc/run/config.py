@@ -1,13 +1,14 @@
 """Dataclass schemas of the Hydra config groups and range validation (one clear error per key).
 
-Groups: ``env`` (a :class:`rldc.scenario.Scenario`), ``algo`` (which decisions are learned),
-``learner`` (``tabular`` or ``dqn``), ``experiment`` (presets with their own sweeps). Hydra refuses
-unknown keys and wrong types against these schemas; :func:`validate` checks value ranges.
+Groups: ``env`` (a :class:`rldc.model.scenario.Scenario`), ``algo`` (which decisions are learned),
+``learner`` (``tabular`` or ``dqn``: the learners' own settings dataclasses,
+:mod:`rldc.learners.config`), ``experiment`` (presets with their own sweeps). Hydra refuses unknown
+keys and wrong types against these schemas; :func:`validate` checks value ranges, through the
+dataclasses' own checks for ``env`` and ``learner``.
 """
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,9 +16,9 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from rldc.algos.coordinator import DECISIONS
-from rldc.algos.rules import RULES
-from rldc.model.rewards import GROUPS, MODES
+from rldc.learners.config import LEARNERS, TabularConfig, learner_config
+from rldc.model.decisions import DECISIONS, check_source
+from rldc.model.rewards import GROUPS, check_modes
 from rldc.model.scenario import Scenario
 
 
@@ -37,48 +38,6 @@ class AlgoConfig:
     ft: str = "learn"
     td: str = "learn"
     no_swarm: bool = False  # the no-swarm baseline changes the system, not only the policy
-
-
-@dataclass
-class LearnerConfig:
-    """Fields shared by every learner kind."""
-
-    kind: str = MISSING
-    sigma: float = 0.9  # discount factor (eq. 23)
-    epsilon: float = 0.1  # final / constant exploration rate
-    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
-    epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
-    guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
-
-
-@dataclass
-class TabularConfig(LearnerConfig):
-    kind: str = "tabular"
-    beta: float = 0.1  # learning rate (eq. 25)
-    q_over: str = "independent"  # or "joint" where the joint action space is <= 1e4
-    state: str = "printed"  # the paper's states, or "local" (rldc/algos/states.py)
-
-
-@dataclass
-class DQNLearnerConfig(LearnerConfig):
-    kind: str = "dqn"
-    hidden: list[int] = field(default_factory=lambda: [256, 256])
-    lr: float = 5e-4
-    batch_size: int = 256
-    buffer_size: int = 100_000
-    warmup: int = 1_000
-    replay_ratio: float = 4.0  # gradient samples per stored transition, per head
-    target_tau: float = 0.01
-    target_update_every: int = 1
-    grad_clip: float = 10.0
-    huber_delta: float = 1.0
-    double: bool = True
-    dueling: bool = False  # value + advantage streams
-    reward_scale: float = 1.0
-    storage: str = "memory"
-    view: int = 2  # egocentric map radius, in the decision's own cells (features.py)
-    reward_norm: str = "rms"  # per-decision running-RMS reward scaling, or "none"
-    checkpoint_replay: bool = True  # false: lean checkpoints (a resume restarts the replay empty)
 
 
 @dataclass
@@ -133,8 +92,8 @@ def register_configs() -> None:
     cs.store(name="config_schema", node=Config)
     cs.store(group="env", name="env_schema", node=Scenario)
     cs.store(group="algo", name="algo_schema", node=AlgoConfig)
-    cs.store(group="learner", name="tabular_schema", node=TabularConfig)
-    cs.store(group="learner", name="dqn_schema", node=DQNLearnerConfig)
+    for kind, schema in LEARNERS.items():  # the learners' own settings dataclasses
+        cs.store(group="learner", name=f"{kind}_schema", node=schema)
     cs.store(group="rewards", name="rewards_schema", node=RewardsConfig)
 
 
@@ -181,63 +140,16 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
         _fail("device", c["device"], "one of auto, cpu, cuda")
     if c["progress"] not in ("auto", "on", "off"):
         _fail("progress", c["progress"], "one of auto, on, off")
-    for d in DECISIONS:
-        if al[d] != "learn" and al[d] not in RULES[d]:
-            _fail(f"algo.{d}", al[d], f"'learn' or one of {sorted(RULES[d])}")
-    for d, allowed in MODES.items():
-        if rw[d] not in allowed:
-            _fail(f"rewards.{d}", rw[d], f"one of {list(allowed)}")
-    kind = lr.get("kind")
-    if kind not in ("tabular", "dqn"):
-        _fail("learner.kind", kind, "tabular or dqn")
-    if not 0.0 <= lr["sigma"] <= 1.0:
-        _fail("learner.sigma", lr["sigma"], "in [0, 1]")
-    for key in ("epsilon", "epsilon_start"):
-        if not 0.0 <= lr[key] <= 1.0:
-            _fail(f"learner.{key}", lr[key], "in [0, 1]")
-    if not 0.0 <= lr["guide"] <= 1.0:
-        _fail("learner.guide", lr["guide"], "a probability in [0, 1]")
-    if not 0.0 <= lr["epsilon_decay"] <= 1.0:
-        _fail("learner.epsilon_decay", lr["epsilon_decay"], "a fraction of the budget in [0, 1]")
-    if kind == "tabular":
-        if not 0.0 < lr["beta"] <= 1.0:
-            _fail("learner.beta", lr["beta"], "in (0, 1]")
-        if lr["q_over"] not in ("independent", "joint"):
-            _fail("learner.q_over", lr["q_over"], "independent or joint")
-        if lr["state"] not in ("printed", "local"):
-            _fail("learner.state", lr["state"], "printed or local")
-    else:
-        if not lr["hidden"] or any(int(h) < 1 for h in lr["hidden"]):
-            _fail("learner.hidden", lr["hidden"], "a non-empty list of integers >= 1")
-        if not (lr["lr"] > 0 and math.isfinite(lr["lr"])):
-            _fail("learner.lr", lr["lr"], "> 0")
-        for key in ("batch_size", "buffer_size", "target_update_every", "view"):
-            if lr[key] < 1:
-                _fail(f"learner.{key}", lr[key], "an integer >= 1")
-        if lr["buffer_size"] < lr["batch_size"]:
-            _fail(
-                "learner.buffer_size",
-                lr["buffer_size"],
-                f">= learner.batch_size={lr['batch_size']}",
-            )
-        if not 0 <= lr["warmup"] <= lr["buffer_size"]:
-            _fail(
-                "learner.warmup", lr["warmup"], f"in [0, learner.buffer_size={lr['buffer_size']}]"
-            )
-        if lr["reward_norm"] not in ("rms", "none"):
-            _fail("learner.reward_norm", lr["reward_norm"], "rms or none")
-        if not (lr["replay_ratio"] > 0 and math.isfinite(lr["replay_ratio"])):
-            _fail(
-                "learner.replay_ratio",
-                lr["replay_ratio"],
-                "> 0 (gradient samples per stored transition)",
-            )
-        if not 0.0 < lr["target_tau"] <= 1.0:
-            _fail("learner.target_tau", lr["target_tau"], "in (0, 1]")
-        if not lr["grad_clip"] > 0:
-            _fail("learner.grad_clip", lr["grad_clip"], "> 0")
-        if lr["storage"] not in ("memory", "memmap"):
-            _fail("learner.storage", lr["storage"], "memory or memmap")
+    try:
+        for d in DECISIONS:
+            check_source(d, al[d])
+        check_modes(rw)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    try:
+        learner_config(lr)
+    except ValueError as err:
+        raise ConfigError(f"learner.{err}") from None
     scenario_from_cfg(c)
     return c
 
@@ -245,13 +157,11 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # partial configs (the Python API) and unknown-key suggestions
 
-LEARNER_SCHEMAS = {"tabular": TabularConfig, "dqn": DQNLearnerConfig}
-
 
 def schema_keys(kind: str = "tabular") -> list[str]:
     """Every dotted key of the full config schema (with the ``kind`` learner)."""
     base = OmegaConf.structured(Config)
-    base.learner = OmegaConf.structured(LEARNER_SCHEMAS.get(kind, TabularConfig))
+    base.learner = OmegaConf.structured(LEARNERS.get(kind, TabularConfig))
     out: list[str] = []
 
     def walk(node: Any, prefix: str) -> None:
@@ -272,7 +182,7 @@ def suggest_key(key: str, kind: str = "tabular") -> str | None:
     """The valid dotted key closest to ``key`` (``env.k`` -> ``env.K``), or None."""
     import difflib
 
-    keys = schema_keys(kind) + [k for other in LEARNER_SCHEMAS for k in schema_keys(other)]
+    keys = schema_keys(kind) + [k for other in LEARNERS for k in schema_keys(other)]
     keys = list(dict.fromkeys(keys))
     folded = {k.lower(): k for k in keys}
     if key.lower() in folded:
@@ -311,12 +221,14 @@ def complete(cfg: Any) -> dict[str, Any]:
     if learner is None or learner == MISSING or learner == "???":
         learner = {}
     if not isinstance(learner, dict):
-        raise ConfigError(f"learner={learner!r}: must be a mapping with a kind (tabular or dqn)")
+        raise ConfigError(
+            f"learner={learner!r}: must be a mapping with a kind ({' or '.join(LEARNERS)})"
+        )
     kind = learner.get("kind", "tabular")
-    if kind not in LEARNER_SCHEMAS:
-        _fail("learner.kind", kind, "tabular or dqn")
+    if kind not in LEARNERS:
+        _fail("learner.kind", kind, " or ".join(LEARNERS))
     base = OmegaConf.structured(Config)
-    base.learner = OmegaConf.structured(LEARNER_SCHEMAS[kind])
+    base.learner = OmegaConf.structured(LEARNERS[kind])
     env = dict(user.get("env") or {})
     explicit_T, explicit_ns = "T" in env, "no_swarm" in env
     try:

@@ -21,8 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from rldc.algos.coordinator import DECISIONS, Coordinator, Decision
+from rldc.algos.coordinator import Coordinator
+from rldc.learners.config import learner_config
+from rldc.model.decisions import DECISIONS
 from rldc.run import checkpoint as ckpt
+from rldc.run import seeds
 from rldc.run.config import ConfigError, complete, scenario_from_cfg, validate
 from rldc.run.logs import Progress, RunLogger, custom_scalars_layout, write_json_atomic
 from rldc.run.metrics import RecordMeans
@@ -31,9 +34,6 @@ from rldc.sim.simulator import Simulator
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
 CONFIG = "config.json"
-EVAL_SEED = (
-    2**31 - 1
-)  # evaluation episodes use SeedSequence([EVAL_SEED, i]): disjoint from training
 # Run settings that may change when a run is resumed or re-evaluated.
 RESUMABLE_KEYS = (
     "train.episodes", "train.resume", "train.overwrite", "train.checkpoint_every",
@@ -159,16 +159,6 @@ def os_error_line(err: OSError) -> str:
     return f"{what}{where}"
 
 
-def train_seed(seed: int, episode: int) -> int:
-    """Environment seed of training episode ``episode`` of a run with ``seed``."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
-
-
-def eval_seed(i: int) -> int:
-    """Environment seed of evaluation episode i (the same for every run: common random numbers)."""
-    return int(np.random.SeedSequence([EVAL_SEED, i]).generate_state(1)[0])
-
-
 def git_revision() -> str:
     """The code's git revision (with '-dirty' when the tree has changes), or 'unknown'."""
     here = Path(__file__).resolve().parent
@@ -200,34 +190,20 @@ def resolve_device(name: str) -> str:
 
 
 def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: str):
-    """A factory building one learner per learned decision of the configured kind."""
-    lr = c["learner"]
-    if lr["kind"] == "tabular":
-        from rldc.algos.states import STATE_FNS
-        from rldc.learners.tabular import TabularLearner
-
-        def tabular(decision: Decision, sim: Simulator):
-            return TabularLearner(
-                decision.n_agents, decision.n_actions, beta=lr["beta"], sigma=lr["sigma"],
-                q_over=lr["q_over"], rng=rng,
-            )  # fmt: skip
-
-        tabular.state_fn = STATE_FNS[lr["state"]]  # type: ignore[attr-defined]
-        return tabular
-    from rldc.learners.deep import make_dqn_factory
-
-    return make_dqn_factory(lr, c["seed"], device)
+    """The learner factory of a config's ``learner`` (built by its settings dataclass, with the
+    states it reads as ``.state_fn``); ``rng`` is the learners' generator."""
+    seed = c["seed"]
+    return learner_config(c["learner"]).make(
+        rng=rng, seed_of=lambda name: seeds.decision_seed(seed, name), device=device
+    )
 
 
 def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinator, dict]:
     """Training simulator (B = train.batch_envs) and coordinator of a validated plain config,
     plus the RNGs to checkpoint."""
     sc = scenario_from_cfg(c)
-    sim = Simulator(sc, batch_size=c["train"]["batch_envs"], seed=train_seed(c["seed"], 0))
-    rngs = {
-        "rules": np.random.default_rng([c["seed"], 1]),
-        "learners": np.random.default_rng([c["seed"], 2]),
-    }
+    sim = Simulator(sc, batch_size=c["train"]["batch_envs"], seed=seeds.train_seed(c["seed"], 0))
+    rngs = {"rules": seeds.rules_rng(c["seed"]), "learners": seeds.learners_rng(c["seed"])}
     sources = {d: c["algo"][d] for d in DECISIONS}
     factory = make_learner_factory(c, rngs["learners"], device)
     rewards = {d: c["rewards"][d] for d in DECISIONS}
@@ -348,11 +324,10 @@ def evaluate_episodes(
     try:
         for i in range(first, first + episodes):
             for j, r in enumerate(rngs.values()):
-                r.bit_generator.state = np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
+                r.bit_generator.state = seeds.eval_stream_state(i, j)
+            seed = seeds.eval_seed(i)
             out.append(
-                run_episode(
-                    sim, coord, seed=eval_seed(i), epsilon=0.0, learn=False, on_record=on_record
-                )
+                run_episode(sim, coord, seed=seed, epsilon=0.0, learn=False, on_record=on_record)
             )
     finally:
         for k, r in rngs.items():
@@ -547,7 +522,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             res = run_episode(
                 sim,
                 coord,
-                seed=train_seed(c["seed"], episode),
+                seed=seeds.train_seed(c["seed"], episode),
                 epsilon=epsilon,
                 learn=bool(coord.learners),
                 guide=guide,

@@ -1,0 +1,192 @@
+"""The learners' settings: one dataclass per learner kind, which is at once the Hydra schema of the
+``learner`` config group (``rldc/run/config.py`` registers these very classes), the settings the
+learner reads, and the builder of its learner factory (:meth:`LearnerConfig.make`).
+
+Every setting is range-checked once, here, when the dataclass is built: a bad value raises one
+``ValueError`` ``<key>=<value>: must be <allowed>`` (the run config prefixes ``learner.``). This
+module imports neither torch nor the simulator; :meth:`make` imports its learner lazily.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DQNConfig", "LEARNERS", "LearnerConfig", "TabularConfig", "learner_config"]
+
+Q_OVER = ("independent", "joint")
+TABULAR_STATES = ("printed", "local")  # rldc.algos.states.STATE_FNS
+STORAGES = ("memory", "memmap")
+REWARD_NORMS = ("rms", "none")
+SeedOf = Callable[[str], int]  # decision name -> seed of its learner
+
+
+def _bad(key: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"{key}={value!r}: must be {allowed}")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+def _int_at_least(key: str, v: Any, lo: int) -> None:
+    if not _is_int(v) or v < lo:
+        _bad(key, v, f"an integer >= {lo}")
+
+
+def _real(key: str, v: Any, ok: Callable[[float], bool], allowed: str, inf: bool = False) -> None:
+    if not _is_real(v) or math.isnan(v) or (math.isinf(v) and not inf) or not ok(v):
+        _bad(key, v, allowed)
+
+
+def _one_of(key: str, v: Any, allowed: tuple[str, ...]) -> None:
+    if v not in allowed:
+        _bad(key, v, " or ".join(allowed))
+
+
+def _bool(key: str, v: Any) -> None:
+    if not isinstance(v, bool):
+        _bad(key, v, "true or false")
+
+
+@dataclass
+class LearnerConfig:
+    """Settings shared by every learner kind (the exploration schedule is the training loop's)."""
+
+    kind: str = ""
+    sigma: float = 0.9  # discount factor (eq. 23)
+    epsilon: float = 0.1  # final / constant exploration rate
+    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
+    epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
+    guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting, its value and the allowed range."""
+        own = next((k for k, cls in LEARNERS.items() if type(self) is cls), None)
+        if own is not None and self.kind != own:
+            _bad("kind", self.kind, f"{own!r} for {type(self).__name__}")
+        _real("sigma", self.sigma, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+        for key in ("epsilon", "epsilon_start"):
+            _real(key, getattr(self, key), lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+        _real("guide", self.guide, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
+        _real("epsilon_decay", self.epsilon_decay, lambda v: 0.0 <= v <= 1.0,
+              "a fraction of the budget in [0, 1]")  # fmt: skip
+
+    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
+        """The learner factory: ``factory(decision, sim)`` builds one decision's learner and
+        ``factory.state_fn(obs, sim, role)`` gives the states it reads. ``rng`` is the learners'
+        shared generator (tabular tie-breaking); ``seed_of(name)`` seeds one decision's learner
+        (DQN heads); ``device`` is where networks live."""
+        raise NotImplementedError(f"{type(self).__name__} builds no learner")
+
+
+@dataclass
+class TabularConfig(LearnerConfig):
+    """The paper's learners: sparse Q tables, eq. (25)."""
+
+    kind: str = "tabular"
+    beta: float = 0.1  # learning rate (eq. 25)
+    q_over: str = "independent"  # or "joint" where the joint action space is <= 1e4
+    state: str = "printed"  # the paper's states, or "local" (rldc/algos/states.py)
+
+    def validate(self) -> None:
+        super().validate()
+        _real("beta", self.beta, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
+        _one_of("q_over", self.q_over, Q_OVER)
+        _one_of("state", self.state, TABULAR_STATES)
+
+    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
+        from rldc.algos.states import STATE_FNS
+        from rldc.learners.tabular import TabularFactory
+
+        return TabularFactory(self, rng, STATE_FNS[self.state])
+
+
+@dataclass
+class DQNConfig(LearnerConfig):
+    """Deep RLDC: one double-DQN head per decision, shared by its agents (docs/deep.md)."""
+
+    kind: str = "dqn"
+    hidden: list[int] = field(default_factory=lambda: [256, 256])  # [] gives a linear Q-function
+    lr: float = 5e-4  # Adam learning rate
+    batch_size: int = 256  # transitions per gradient step (uniform, with replacement)
+    buffer_size: int = 100_000  # replay capacity per decision; the oldest are overwritten
+    warmup: int = 1_000  # transitions stored before the first gradient step
+    replay_ratio: float = 4.0  # gradient samples per stored transition, per head
+    target_tau: float = 0.01  # Polyak factor (1.0: hard copies)
+    target_update_every: int = 1  # gradient steps between target updates
+    grad_clip: float = 10.0  # max global gradient L2 norm (inf: no clipping)
+    huber_delta: float = 1.0  # Huber loss threshold
+    double: bool = True  # double DQN: next action from the online net, value from the target
+    dueling: bool = False  # value + advantage streams
+    reward_scale: float = 1.0  # rewards are multiplied by this (and 1/RMS) in the TD target
+    storage: str = "memory"  # replay on the head's device, or "memmap" (host files, torchrl)
+    view: int = 2  # egocentric map radius, in the decision's own cells (features.py)
+    reward_norm: str = "rms"  # per-decision running-RMS reward scaling, or "none"
+    checkpoint_replay: bool = True  # false: lean checkpoints (a resume restarts the replay empty)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.hidden, tuple):  # (256, 256) reads as [256, 256]
+            self.hidden = list(self.hidden)
+        super().__post_init__()
+
+    def validate(self) -> None:
+        super().validate()
+        h = self.hidden
+        if not isinstance(h, list) or not all(_is_int(w) and w >= 1 for w in h):
+            _bad("hidden", h, "a list of integers >= 1")
+        _real("lr", self.lr, lambda v: v > 0, "> 0")
+        for key in ("batch_size", "buffer_size", "target_update_every", "view"):
+            _int_at_least(key, getattr(self, key), 1)
+        if self.buffer_size < self.batch_size:
+            _bad("buffer_size", self.buffer_size, f">= batch_size={self.batch_size}")
+        if not _is_int(self.warmup) or not 0 <= self.warmup <= self.buffer_size:
+            _bad("warmup", self.warmup, f"in [0, buffer_size={self.buffer_size}]")
+        _real("replay_ratio", self.replay_ratio, lambda v: v > 0,
+              "> 0 (gradient samples per stored transition)")  # fmt: skip
+        _real("target_tau", self.target_tau, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
+        _real("grad_clip", self.grad_clip, lambda v: v > 0, "> 0 (inf: no clipping)", inf=True)
+        _real("huber_delta", self.huber_delta, lambda v: v > 0, "> 0")
+        _real("reward_scale", self.reward_scale, lambda v: True, "a finite number")
+        for key in ("double", "dueling", "checkpoint_replay"):
+            _bool(key, getattr(self, key))
+        _one_of("storage", self.storage, STORAGES)
+        _one_of("reward_norm", self.reward_norm, REWARD_NORMS)
+
+    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
+        from rldc.learners.deep import DQNFactory
+
+        return DQNFactory(self, seed_of, device)
+
+
+#: learner.kind -> its settings (and Hydra schema).
+LEARNERS: dict[str, type[LearnerConfig]] = {"tabular": TabularConfig, "dqn": DQNConfig}
+
+
+def learner_config(settings: Mapping[str, Any] | LearnerConfig) -> LearnerConfig:
+    """The settings dataclass of a ``learner`` mapping (its ``kind`` picks the class, default
+    tabular; missing keys take the defaults). Raises ValueError on an unknown kind or key, or a
+    value out of range."""
+    if isinstance(settings, LearnerConfig):
+        return settings
+    d = dict(settings)
+    kind = d.get("kind", "tabular")
+    if kind not in LEARNERS:
+        _bad("kind", kind, " or ".join(LEARNERS))
+    cls = LEARNERS[kind]
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ValueError(f"{unknown[0]}: not a setting of the {kind} learner ({sorted(known)})")
+    return cls(**d)
