@@ -192,9 +192,8 @@ def resolve_device(name: str) -> str:
 def make_learner_factory(c: dict[str, Any], rng: np.random.Generator, device: str):
     """The learner factory of a config's ``learner`` (built by its settings dataclass, with the
     states it reads as ``.state_fn``); ``rng`` is the learners' generator."""
-    seed = c["seed"]
     return learner_config(c["learner"]).make(
-        rng=rng, seed_of=lambda name: seeds.decision_seed(seed, name), device=device
+        rng=rng, seed_of=lambda name: seeds.decision_seed(c["seed"], name), device=device
     )
 
 
