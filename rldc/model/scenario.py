@@ -11,6 +11,8 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+import numpy as np
+
 FOLLOWER_MOTION = ("physical", "literal")
 LAYOUTS = ("uniform", "hotspot")
 NO_SWARM_MODES = ("followers_only", "every_uav", "swarm_geometry")
@@ -142,9 +144,14 @@ class Scenario:
 
     @property
     def energy_levels(self) -> int:
-        """Highest ER state: a full battery's energy level ceil(E_max / E_unit) (the level of an
-        energy E is ceil(E / E_unit), so the ER observation lies in [0, energy_levels])."""
-        return math.ceil(self.E_max / self.E_unit - 1e-9)
+        """Highest ER state: a full battery's energy level (``energy_level(E_max)``), so the ER
+        observation lies in [0, energy_levels]."""
+        return int(self.energy_level(self.E_max))
+
+    def energy_level(self, energy: Any) -> Any:
+        """ER state of a battery holding ``energy`` J: ceil(E / E_unit), int64 (the 1e-9 keeps an
+        exact multiple of E_unit on its level despite rounding)."""
+        return np.ceil(np.asarray(energy) / self.E_unit - 1e-9).astype(np.int64)
 
     @property
     def cells_per_swarm(self) -> int:

@@ -52,6 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.model import physics
+from rldc.model.decisions import TABLE
 from rldc.model.scenario import Scenario
 from rldc.sim import demand, motion, service
 from rldc.sim.motion import Flights, Moves
@@ -60,7 +61,8 @@ from rldc.sim.tables import MOVES, STEPS, build_tables, placement_table, rank_bi
 
 __all__ = ["ACTION_KEYS", "MOVES", "STEPS", "Simulator", "placement_table"]
 
-ACTION_KEYS = {"er": "M", "ap": "M", "lt": "M", "dc": "N", "ft": "N", "td": "N"}
+# decision -> the size attribute of its agent axis (leaders M, followers N)
+ACTION_KEYS = {s.name: "M" if s.role == "leader" else "N" for s in TABLE}
 
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
@@ -274,7 +276,7 @@ class Simulator:
 
     def energy_level(self) -> IntArray:
         """ER state: ceil(E_remain / E_unit) per leader (B,M)."""
-        return np.ceil(self.energy / self.sc.E_unit - 1e-9).astype(np.int64)
+        return self.sc.energy_level(self.energy)
 
     def observe(self) -> dict[str, np.ndarray]:
         """The state s(t) every learner reads, plus the action masks of this slot (all (B, ...))."""
