@@ -12,12 +12,12 @@ import pytest
 import torch
 
 from rldc.algos.coordinator import DECISIONS, Coordinator
-from rldc.algos.plan import leader_next_cell, planned_cells, with_plan
 from rldc.algos.rules import RULES
 from rldc.model import rewards as R
 from rldc.model.scenario import Scenario
 from rldc.run.experiment import epsilon_at, train
 from rldc.run.seeds import train_seed
+from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
 from rldc.sim.simulator import MOVES, Simulator
 
 SC = Scenario()

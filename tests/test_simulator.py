@@ -1311,9 +1311,9 @@ def test_stay_through_the_coordinator_and_plan():
     """The decisions' sizes come from Scenario.action_counts; greedy and learned (tabular) LT /
     FT act within the 5-wide masks; a staying leader's plan is its own grid (code 4)."""
     from rldc.algos.coordinator import Coordinator
-    from rldc.algos.plan import leader_next_cell, planned_cells, with_plan
     from rldc.model.decisions import decisions_of
     from rldc.run.experiment import make_learner_factory, run_episode
+    from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
 
     sc = Scenario(M=2, N=4, K=60, W=900.0, T=8, leader_stay=True, follower_stay=True)
     sim = Simulator(sc, batch_size=2, seed=3)

@@ -222,3 +222,23 @@ def test_arrows_run_down(files: str, forbidden: str) -> None:
     for path in ROOT.glob(files):
         bad = [m for m in _imports(path) if m == forbidden or m.startswith(forbidden + ".")]
         assert not bad, f"{path.relative_to(ROOT)} imports {bad}"
+
+
+LAYERS = ("model", "sim", "envs", "algos", "learners", "run", "analysis", "cli")
+
+
+def test_every_arrow_runs_down_the_layers() -> None:
+    """A module of layer i imports (at any depth of its body: lazy imports count) no layer above
+    it: model < sim < envs < algos < learners < run < analysis < cli (docs/architecture.md)."""
+    bad = []
+    for path in sorted((ROOT / "rldc").rglob("*.py")):
+        parts = path.relative_to(ROOT / "rldc").parts
+        if len(parts) < 2 or parts[0] not in LAYERS:
+            continue
+        level = LAYERS.index(parts[0])
+        for m in _imports(path):
+            top = m.split(".")
+            if top[0] == "rldc" and len(top) > 1 and top[1] in LAYERS:
+                if LAYERS.index(top[1]) > level:
+                    bad.append(f"{path.relative_to(ROOT)} -> {m}")
+    assert not bad, "arrows running up:\n" + "\n".join(bad)

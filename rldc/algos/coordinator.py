@@ -15,7 +15,6 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.algos.plan import leader_next_cell, with_plan
 from rldc.algos.rules import RULES
 from rldc.algos.states import printed_states
 from rldc.model import rewards as R
@@ -27,6 +26,7 @@ from rldc.model.decisions import (
     check_source,
     decisions_of,
 )
+from rldc.sim.plan import leader_next_cell, with_plan
 from rldc.sim.simulator import Simulator
 
 

@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.algos.plan import planned_cells
+from rldc.sim.plan import planned_cells
 from rldc.sim.simulator import STEPS, Simulator
 
 Obs = dict[str, np.ndarray]

@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.algos.plan import planned_cells
 from rldc.envs import spaces
+from rldc.sim.plan import planned_cells
 from rldc.sim.simulator import Simulator
 
 

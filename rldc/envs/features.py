@@ -39,8 +39,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.algos.plan import planned_cells
 from rldc.model.decisions import FOLLOWER_DECISIONS, LEADER_DECISIONS
+from rldc.sim.plan import planned_cells
 from rldc.sim.simulator import Simulator
 
 __all__ = ["FeatureEncoder"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.sim.simulator import MOVES, STEPS
+from rldc.sim.tables import MOVES, STEPS
 
 
 def leader_next_cell(
