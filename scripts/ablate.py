@@ -22,25 +22,25 @@ from pathlib import Path
 ROOT = Path(__file__).absolute().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rldc import analysis as A  # noqa: E402
+from rldc.analysis import plots, sweeps  # noqa: E402
 
 
 def summarise(sweep_dir: Path, out: Path | None = None) -> str:
-    runs = A.load_runs(sweep_dir)
+    runs = sweeps.load_runs(sweep_dir)
     if not runs:
         raise SystemExit(f"ablate.py: no finished runs under {sweep_dir}")
-    info = A.infer_sweep(runs)
+    info = sweeps.infer_sweep(runs)
     if info.kind != "ablation":
         raise SystemExit(f"ablate.py: {sweep_dir} is a {info.kind} sweep, not an ablation")
-    rows = A.ablation_rows(A.aggregate(runs, info))
-    name = A.sweep_meta(sweep_dir, runs).name
+    rows = sweeps.ablation_rows(sweeps.aggregate(runs, info))
+    name = sweeps.sweep_meta(sweep_dir, runs).name
     out = out or sweep_dir
-    A.write_ablation_csv(rows, out / f"{name}.csv")
-    A.plot_ablation(rows, out / f"{name}.png")
+    sweeps.write_ablation_csv(rows, out / f"{name}.csv")
+    plots.plot_ablation(rows, out / f"{name}.png")
     lines = ["| variant | E^effi (bit/J) | Δ vs full RLDC (paired, 95% CI) | significant |",
              "|---|---|---|---|"]  # fmt: skip
     for r in rows:
-        full = r.label.startswith(A.FULL_LABEL)
+        full = r.label.startswith(sweeps.FULL_LABEL)
         lines.append(
             f"| {r.label} | {r.est.fmt()} | {'—' if full else r.delta.fmt()} | "
             f"{'—' if full else ('yes' if r.significant else 'no')} |"

@@ -6,7 +6,7 @@ UAV), for a trained run or a fixed policy, evaluated greedily on the common eval
     python scripts/decompose.py algo=greedy algo.no_swarm=true env.no_swarm_mode=every_uav
     python scripts/decompose.py algo=greedy env=capacity_bound --episodes 10 --out table.md
 
-Prints a markdown table (rldc.metrics.decomposition_markdown): requests, captured, computed,
+Prints a markdown table (rldc.run.metrics.decomposition_markdown): requests, captured, computed,
 dropped by cause, distance flown, hover time, each energy term and E^effi, per slot, per role
 and per UAV of the role. The aggregation lives in rldc.run.metrics (RoleMeans).
 """
@@ -14,44 +14,36 @@ and per UAV of the role. The aggregation lives in rldc.run.metrics (RoleMeans).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from rldc.algos.coordinator import Coordinator
 from rldc.cli.train import _plain, compose_config
 from rldc.model.decisions import DECISIONS
-from rldc.run import checkpoint as ckpt
 from rldc.run.config import validate
-from rldc.run.experiment import CHECKPOINT, CONFIG, SUMMARY, build, evaluate_episodes, run_meta
+from rldc.run.experiment import build, evaluate_episodes, evaluator, load_run
 from rldc.run.metrics import RoleMeans, decomposition_markdown
 from rldc.sim.simulator import Simulator
 
 
-def load(target: list[str]) -> tuple[dict[str, Any], dict[str, Any] | None, str]:
-    """(validated config, coordinator state or None, what) of a run directory or overrides."""
+def load(target: list[str]) -> tuple[dict[str, Any], Simulator, Coordinator, dict, str]:
+    """(validated config, simulator, policy, its generators, what) of a run directory (its
+    trained policy) or of rldc-train overrides (a fixed policy)."""
     if len(target) == 1 and Path(target[0]).is_dir():
-        run = Path(target[0])
-        source = run / CONFIG if (run / CONFIG).exists() else run / SUMMARY
-        data = json.loads(source.read_text())
-        c = validate(data.get("config", data) if source.name == SUMMARY else data)
-        _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
-        return c, payload["coordinator"], str(run)
+        run = load_run(target[0], device="cpu")
+        return run.config, run.sim, run.coord, run.rngs, str(run.path)
     c = validate(_plain(compose_config(target)))
     learned = [d for d in DECISIONS if c["algo"][d] == "learn"]
     if learned:
         sys.exit(f"algo decisions {learned} are learned: give a run directory, or a fixed policy")
-    return c, None, " ".join(target)
+    return c, *build(c), " ".join(target)
 
 
-def decompose(c: dict[str, Any], state: dict[str, Any] | None, episodes: int, first: int = 0):
+def decompose(sim: Simulator, coord: Coordinator, rngs: dict, episodes: int, first: int = 0):
     """RoleMeans means of ``episodes`` greedy evaluation episodes (B = 1, evaluation seeds)."""
-    sim, coord, rngs = build(c)
-    sim = Simulator(sim.sc, batch_size=1, seed=0)
-    coord = coord.on(sim)
-    if state is not None:
-        coord.load_state_dict(state)
+    sim, coord = evaluator(sim, coord)
     roles = RoleMeans(sim.sc)
     res = evaluate_episodes(sim, coord, episodes, rngs, first, on_record=roles.add)
     return sim.sc, roles.means(), [r["ee_mean"] for r in res]
@@ -67,8 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or args.first < 0:
         ap.error("--episodes must be >= 1 and --first >= 0")
     t0 = time.perf_counter()
-    c, state, what = load(args.target)
-    sc, means, ee = decompose(c, state, args.episodes, args.first)
+    c, sim, coord, rngs, what = load(args.target)
+    sc, means, ee = decompose(sim, coord, rngs, args.episodes, args.first)
     mean_ee = sum(ee) / len(ee)
     text = (
         f"Decomposition of `{what}` (algo {c['algo']['name']}; no_swarm={sc.no_swarm}, "

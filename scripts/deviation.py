@@ -6,7 +6,7 @@ exploration, every other agent frozen greedy) for ``--episodes`` episodes, and r
 own mean reward per slot on the evaluation episodes before vs after re-learning, with 95% t
 intervals (the gap is paired over evaluation episodes). A gap near 0 means the agent found no
 profitable unilateral deviation. Writes ``deviation.json`` and ``deviation.md`` into ``--out``
-(default: the run directory). See rldc.analysis.deviation_study.
+(default: the run directory). See rldc.analysis.deviation.deviation_study.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).absolute().parent.parent))
 
-from rldc import analysis as A  # noqa: E402
+from rldc.analysis import deviation  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,14 +33,14 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if a.episodes < 0 or a.eval_episodes < 2:
         raise SystemExit("deviation.py: need --episodes >= 0 and --eval-episodes >= 2")
-    res = A.deviation_study(
+    res = deviation.deviation_study(
         a.run_dir, episodes=a.episodes, eval_episodes=a.eval_episodes, agent=a.agent,
         epsilon=a.epsilon, decisions=a.decisions,
     )  # fmt: skip
     out = a.out or a.run_dir
     out.mkdir(parents=True, exist_ok=True)
     (out / "deviation.json").write_text(json.dumps(res, indent=2))
-    md = "# Unilateral deviation study\n\n" + A.deviation_markdown(res)
+    md = "# Unilateral deviation study\n\n" + deviation.deviation_markdown(res)
     (out / "deviation.md").write_text(md)
     print(md)
     print(f"wrote {out / 'deviation.json'} and {out / 'deviation.md'}")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rldc.analysis import mean_ci
+from rldc.analysis.stats import mean_ci
 
 
 def _runs(pattern: str) -> list[dict]:

@@ -16,28 +16,28 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).absolute().parent.parent))
 
-from rldc import analysis as A  # noqa: E402
+from rldc.analysis import plots, sweeps  # noqa: E402
 
 
 def plot_sweep(sweep_dir: str | Path, out: str | Path | None = None, name: str | None = None):
     """Write the PNG and CSV of a sweep; return (png, csv, info, points, runs)."""
-    runs = A.load_runs(sweep_dir)
+    runs = sweeps.load_runs(sweep_dir)
     if not runs:
         raise SystemExit(f"plot.py: no finished runs (summary.json) under {sweep_dir}")
-    info = A.infer_sweep(runs)
-    points = A.aggregate(runs, info)
+    info = sweeps.infer_sweep(runs)
+    points = sweeps.aggregate(runs, info)
     out_dir = Path(out) if out else Path(sweep_dir)
-    stem = name or A.sweep_meta(sweep_dir, runs).name
+    stem = name or sweeps.sweep_meta(sweep_dir, runs).name
     png, csv = out_dir / f"{stem}.png", out_dir / f"{stem}.csv"
     if info.kind == "ablation":
-        rows = A.ablation_rows(points)
-        A.write_ablation_csv(rows, csv)
-        A.plot_ablation(rows, png)
+        rows = sweeps.ablation_rows(points)
+        sweeps.write_ablation_csv(rows, csv)
+        plots.plot_ablation(rows, png)
     elif info.x_key is None:
         raise SystemExit(f"plot.py: nothing varies across the runs under {sweep_dir}")
     else:
-        A.write_points_csv(points, info, csv)
-        A.plot_points(points, info, png)
+        sweeps.write_points_csv(points, info, csv)
+        plots.plot_points(points, info, png)
     return png, csv, info, points, runs
 
 

@@ -5,10 +5,11 @@ paper's claims checked against the numbers.
                              [--figures docs/figures]
 
 Each SWEEP_DIR (default: whichever of runs/sweeps/{fig2,fig3,fig4,ablation} exist, else their
-_quick variants) is read with rldc.analysis: the figure kind (Fig. 2/3/4, ablation) is inferred
-from what the runs' configs vary. Figures and CSVs go to --figures; the markdown links them
-relatively. Claims are marked **held** / **not held** from the point estimates, with a separate
-significance column (95% intervals over training seeds; see rldc/analysis for each criterion).
+_quick variants) is read with rldc.analysis.sweeps: the figure kind (Fig. 2/3/4, ablation) is
+inferred from what the runs' configs vary. Figures and CSVs go to --figures; the markdown links
+them relatively. Claims are marked **held** / **not held** from the point estimates, with a
+separate significance column (95% intervals over training seeds; see rldc/analysis/claims.py for
+each criterion).
 """
 
 from __future__ import annotations
@@ -28,7 +29,17 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from plot import plot_sweep  # noqa: E402
 
-from rldc import analysis as A  # noqa: E402
+from rldc.analysis.claims import claims_for  # noqa: E402
+from rldc.analysis.deviation import deviation_markdown  # noqa: E402
+from rldc.analysis.sweeps import (  # noqa: E402
+    FULL_LABEL,
+    SUMMARY,
+    SweepMeta,
+    ablation_rows,
+    series_map,
+    sort_key,
+    sweep_meta,
+)
 
 HEADINGS = {
     "fig2": "Fig. 2: energy efficiency vs the number of IoT devices",
@@ -61,7 +72,7 @@ def _rel(path: Path, base: Path) -> str:
     return Path(os.path.relpath(path, base)).as_posix()
 
 
-def _budget_line(meta: A.SweepMeta) -> str:
+def _budget_line(meta: SweepMeta) -> str:
     b = meta.budget
     return (
         f"{meta.n_runs} runs; train.episodes={b['train.episodes']}, train.slots={b['train.slots']}"
@@ -71,7 +82,7 @@ def _budget_line(meta: A.SweepMeta) -> str:
     )
 
 
-def _wall_line(meta: A.SweepMeta) -> str:
+def _wall_line(meta: SweepMeta) -> str:
     where = f" on `{meta.host}`" if meta.host else ""
     launcher = f", launcher `{meta.launcher}`" if meta.launcher else ""
     return (
@@ -81,15 +92,15 @@ def _wall_line(meta: A.SweepMeta) -> str:
 
 
 def _points_table(points, info) -> list[str]:
-    series = A.series_map(points)
-    xs = sorted({A._sort_key(p.x): p.x for p in points}.items())
+    series = series_map(points)
+    xs = sorted({sort_key(p.x): p.x for p in points}.items())
     labels = list(series)
     lines = [f"| {info.x_label} | " + " | ".join(labels) + " |",
              "|---" * (len(labels) + 1) + "|"]  # fmt: skip
     for key, x in xs:
         cells = []
         for lbl in labels:
-            p = next((p for p in series[lbl] if A._sort_key(p.x) == key), None)
+            p = next((p for p in series[lbl] if sort_key(p.x) == key), None)
             cells.append(p.est.fmt() if p else "")
         lines.append(f"| {x:g} | " + " | ".join(cells) + " |" if isinstance(x, float)
                      else f"| {x} | " + " | ".join(cells) + " |")  # fmt: skip
@@ -105,14 +116,14 @@ def _claims_table(claims) -> list[str]:
 
 def sweep_section(sweep_dir: Path, out_md: Path, fig_dir: Path) -> tuple[list[str], list]:
     png, csv, info, points, runs = plot_sweep(sweep_dir, fig_dir)
-    meta = A.sweep_meta(sweep_dir, runs)
+    meta = sweep_meta(sweep_dir, runs)
     base = out_md.parent
     title = HEADINGS.get(info.kind, "Sweep")
     lines = [f"## {title} (`{meta.name}`)", ""]
     lines += [f"![{meta.name}]({_rel(png, base)})", ""]
     claims: list = []
     if info.kind == "ablation":
-        rows = A.ablation_rows(points)
+        rows = ablation_rows(points)
         lines += [
             "Change in efficiency vs the full RLDC, paired over training seeds (95% t interval).",
             "",
@@ -120,13 +131,13 @@ def sweep_section(sweep_dir: Path, out_md: Path, fig_dir: Path) -> tuple[list[st
             "|---|---|---|---|",
         ]
         for r in rows:
-            delta = "—" if r.label.startswith(A.FULL_LABEL) else r.delta.fmt()
-            sig = "—" if r.label.startswith(A.FULL_LABEL) else ("yes" if r.significant else "no")
+            delta = "—" if r.label.startswith(FULL_LABEL) else r.delta.fmt()
+            sig = "—" if r.label.startswith(FULL_LABEL) else ("yes" if r.significant else "no")
             lines.append(f"| {r.label} | {r.est.fmt()} | {delta} | {sig} |")
     else:
         lines += ["E^effi (bit/J), mean ± 95% CI over training seeds:", ""]
         lines += _points_table(points, info)
-        claims = A.claims_for(points, info)
+        claims = claims_for(points, info)
         for c in claims:
             c.figure = meta.name
     lines += [
@@ -155,7 +166,7 @@ def deviation_section(paths: list[Path]) -> list[str]:
     lines.append("")
     for p in paths:
         res = json.loads(Path(p).read_text())
-        lines.append(A.deviation_markdown(res))
+        lines.append(deviation_markdown(res))
         lines.append(f"Command: `python scripts/deviation.py {res['run_dir']}` "
                      f"(--episodes {res['relearn_episodes']} --eval-episodes "
                      f"{res['eval_episodes']}); {_fmt_s(res.get('wall_s'))}.")  # fmt: skip
@@ -168,7 +179,7 @@ def default_sweeps() -> list[Path]:
     out = []
     for name in ("fig2", "fig3", "fig4", "ablation"):
         for cand in (root / name, root / f"{name}_quick"):
-            if cand.is_dir() and any(cand.rglob(A.SUMMARY)):
+            if cand.is_dir() and any(cand.rglob(SUMMARY)):
                 out.append(cand)
                 break
     return out

@@ -3,13 +3,14 @@
     python scripts/sensitivity.py runs/sweeps/sensitivity runs/sweeps/sensitivity_swarm \
         --out docs/sensitivity.md --csv docs/figures/sensitivity.csv
 
-Reads every run (summary.json, ``rldc.analysis.load_runs``) under the given sweep directories and
-splits them into no-swarm runs (``algo.no_swarm=true``, one per ``env.no_swarm_mode``) and swarm
-system runs (``algo.no_swarm=false``; the mode is ignored there). A no-swarm run is matched to
-the swarm run with the same reading: the same resolved config except the mode and the no-swarm
-switch (demand regime K / p_request, ``env.follower_motion``, ``env.l_over_q``, policy, budget,
-seed). Matched runs are evaluated on the same common evaluation seeds (episode i of every run
-plays environment seed ``eval_seed(i)``), so their episodes are paired.
+Reads every run (summary.json, ``rldc.analysis.sweeps.load_runs``) under the given sweep
+directories and splits them into no-swarm runs (``algo.no_swarm=true``, one per
+``env.no_swarm_mode``) and swarm system runs (``algo.no_swarm=false``; the mode is ignored
+there). A no-swarm run is matched to the swarm run with the same reading: the same resolved
+config except the mode and the no-swarm switch (demand regime K / p_request,
+``env.follower_motion``, ``env.l_over_q``, policy, budget, seed). Matched runs are evaluated on
+the same common evaluation seeds (episode i of every run plays environment seed
+``eval_seed(i)``), so their episodes are paired.
 
 Ratio swarm / no swarm of a reading: per seed, the ratio of the two runs' evaluation means, then
 the mean over seeds with a Student-t 95% interval (``mean_ci``). Fixed policies learn nothing and
@@ -36,7 +37,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).absolute().parent.parent))
 
-from rldc.analysis import Estimate, Run, load_runs, mean_ci, sweep_meta, t975  # noqa: E402
+from rldc.analysis.stats import Estimate, mean_ci, t975  # noqa: E402
+from rldc.analysis.sweeps import Run, load_runs, sweep_meta  # noqa: E402
 
 # Keys that never distinguish readings (bookkeeping), or that only say which system a run is.
 BOOKKEEPING = frozenset(

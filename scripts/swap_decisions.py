@@ -12,32 +12,21 @@ whose "only learned" value is below the greedy policy is one where learning lost
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from rldc.algos.coordinator import GUIDE_RULES
-from rldc.analysis import mean_ci
+from rldc.analysis.stats import mean_ci
 from rldc.model.decisions import DECISIONS
-from rldc.run.checkpoint import load_checkpoint
-from rldc.run.config import validate
-from rldc.run.experiment import build, evaluate
-from rldc.sim.simulator import Simulator
+from rldc.run.experiment import evaluate, load_run
 
 
 def evaluate_with(run: Path, sources: dict[str, str], episodes: int) -> float:
     """Mean greedy E^effi of the run's learners with some decisions replaced by fixed rules."""
-    c = validate(json.loads((run / "config.json").read_text()))
-    c["algo"].update(sources)
-    sim, coord, rngs = build(c, "cpu")
-    _, payload = load_checkpoint(run / "checkpoint.pt")
-    saved = payload["coordinator"]["learners"]
-    for d, learner in coord.learners.items():
-        learner.load_state_dict(saved[d])
-    esim = Simulator(sim.sc, batch_size=1, seed=0)
-    return float(np.mean(evaluate(esim, coord.on(esim), episodes, rngs)))
+    loaded = load_run(run, algo=sources, device="cpu")
+    return float(np.mean(evaluate(*loaded.evaluator(), episodes, loaded.rngs)))
 
 
 def main() -> None:

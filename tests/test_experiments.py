@@ -17,7 +17,17 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 import rldc
-from rldc import analysis as A
+from rldc.analysis.claims import claims_for
+from rldc.analysis.deviation import DeviationLearner
+from rldc.analysis.stats import mean_ci, paired, spearman, t975
+from rldc.analysis.sweeps import (
+    FULL_LABEL,
+    TIMING,
+    aggregate,
+    infer_sweep,
+    load_runs,
+    read_points_csv,
+)
 from rldc.cli.train import CONFIG_DIR
 
 ROOT = Path(rldc.__file__).absolute().parent.parent  # the tree under test (also for subprocesses)
@@ -123,7 +133,7 @@ def test_preset_sweeps_as_documented(name):
     assert cfg.hydra.sweep.dir == f"runs/sweeps/{name}"
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
     assert cfg.hydra.launcher.n_jobs == 2 and cfg.threads == 1
-    assert cfg.hydra.callbacks.sweep_timer._target_ == "rldc.analysis.SweepTimer"
+    assert cfg.hydra.callbacks.sweep_timer._target_ == "rldc.run.callbacks.SweepTimer"
 
 
 @pytest.mark.parametrize("name", ["ablation", "ablation_quick", "ablation_ci"])
@@ -279,7 +289,7 @@ def test_multirun_layout_and_timing(sweeps):
     assert {(x["config"]["env"]["K"], x["algo"], x["seed"]) for x in s} == {
         (k, a, sd) for k in (100, 400) for a in ALGOS.split(",") for sd in (0, 1)
     }
-    timing = json.loads((sweep / A.TIMING).read_text())
+    timing = json.loads((sweep / TIMING).read_text())
     assert timing["wall_s"] > 0 and "Joblib" in timing["launcher"]
     ab = _summaries(dirs["ablation_ci"])
     assert sorted(x["config"]["algo"]["name"] for x in ab) == sorted(
@@ -294,7 +304,7 @@ def test_plot_fig2_csv_matches_summaries(sweeps):
     assert "swept env.K" in stdout
     png, csvf = out / "fig2_ci.png", out / "fig2_ci.csv"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    rows = A.read_points_csv(csvf)
+    rows = read_points_csv(csvf)
     assert len(rows) == 6 and {r["series"] for r in rows} == {"RLDC", "Fixed swarm", "No swarm"}
     row = next(r for r in rows if r["algo"] == "fixed_swarm" and r["x"] == "400")
     vals = [
@@ -313,12 +323,12 @@ def test_plot_infers_fig3_fig4_ablation(sweeps):
     assert "fig3: swept env.v" in _script("plot.py", dirs["fig3_ci"], "--out", out, cwd=tmp)
     s4 = _script("plot.py", dirs["fig4_ci"], "--out", out, cwd=tmp)
     assert "fig4: swept env.S_L, series by env.q" in s4
-    rows = A.read_points_csv(out / "fig4_ci.csv")
+    rows = read_points_csv(out / "fig4_ci.csv")
     assert {r["series"] for r in rows} == {f"RLDC, q = {q} m" for q in (25, 50, 75)}
     assert "ablation" in _script("ablate.py", dirs["ablation_ci"], "--out", out, cwd=tmp)
     abl = {r["variant"]: r for r in csv.DictReader(open(out / "ablation_ci.csv"))}
     assert set(abl) == {
-        A.FULL_LABEL,
+        FULL_LABEL,
         "er=threshold",
         "ap=popularity",
         "lt=random",
@@ -327,7 +337,7 @@ def test_plot_infers_fig3_fig4_ablation(sweeps):
         "td=always",
         "td=never",
     }
-    assert float(abl[A.FULL_LABEL]["delta"]) == 0.0
+    assert float(abl[FULL_LABEL]["delta"]) == 0.0
     for name in ("fig3_ci", "fig4_ci", "ablation_ci"):
         assert (out / f"{name}.png").stat().st_size > 1000
 
@@ -344,9 +354,9 @@ def test_report_claims_from_numbers(sweeps):
     assert "Fig. 2" in text and "Fig. 3" in text and "Fig. 4" in text and "Ablations" in text
     assert "sweep wall clock" in text and "sum of the runs' wall_s" in text
     # The claims' verdicts follow from the numbers.
-    runs = A.load_runs(dirs["fig2_ci"])
-    info = A.infer_sweep(runs)
-    claims = A.claims_for(A.aggregate(runs, info), info)
+    runs = load_runs(dirs["fig2_ci"])
+    info = infer_sweep(runs)
+    claims = claims_for(aggregate(runs, info), info)
     assert len(claims) == 6  # 3 trends + 3 orderings
     by = {c.claim: c for c in claims}
     mean = {}
@@ -395,7 +405,7 @@ def test_submitit_local_launcher(tmp_path):
     s = _summaries(sweep)
     assert sorted(x["seed"] for x in s) == [0, 1] and {x["algo"] for x in s} == {"no_swarm"}
     assert (sweep / ".submitit").is_dir()
-    assert "LocalLauncher" in json.loads((sweep / A.TIMING).read_text())["launcher"]
+    assert "LocalLauncher" in json.loads((sweep / TIMING).read_text())["launcher"]
 
 
 # ------------------------------------------------------------------------------- deviation
@@ -437,7 +447,7 @@ def test_deviation_wrapper_updates_only_its_agent():
 
     rng = np.random.default_rng(0)
     inner = TabularLearner(3, 2, beta=0.5, sigma=0.9, q_over="independent", rng=rng)
-    w = A.DeviationLearner(inner)
+    w = DeviationLearner(inner)
     state = np.zeros((1, 3, 2), dtype=np.int64)
     mask = np.ones((1, 3, 2), dtype=bool)
     args = (
@@ -467,10 +477,10 @@ def test_deviation_wrapper_updates_only_its_agent():
 
 
 def test_statistics_helpers():
-    e = A.mean_ci([1.0, 2.0, 3.0])
+    e = mean_ci([1.0, 2.0, 3.0])
     assert e.mean == 2.0 and e.ci95 == pytest.approx(4.303 * 1.0 / math.sqrt(3))
-    assert math.isnan(A.mean_ci([5.0]).ci95)
-    assert A.spearman([1, 2, 3, 4], [10, 20, 15, 40]) == pytest.approx(0.8)
-    assert A.t975(2.5) > A.t975(3) and A.t975(1000) == pytest.approx(1.962, abs=0.01)
-    d = A.paired({0: 3.0, 1: 5.0}, {0: 1.0, 1: 2.0})
+    assert math.isnan(mean_ci([5.0]).ci95)
+    assert spearman([1, 2, 3, 4], [10, 20, 15, 40]) == pytest.approx(0.8)
+    assert t975(2.5) > t975(3) and t975(1000) == pytest.approx(1.962, abs=0.01)
+    d = paired({0: 3.0, 1: 5.0}, {0: 1.0, 1: 2.0})
     assert d.mean == 2.5 and d.n == 2

@@ -118,8 +118,8 @@ def test_decompose_a_run_and_a_fixed_policy(make_cfg, tmp_path: Path, capsys):
     train(make_cfg(), run)  # tabular RLDC, tiny scenario
     want = evaluate_run(run, episodes=2)["eval_ee"]
     mod = _script()
-    c, state, _ = mod.load([str(run)])
-    sc, means, ee = mod.decompose(c, state, episodes=2)
+    _, sim, coord, rngs, _ = mod.load([str(run)])
+    sc, means, ee = mod.decompose(sim, coord, rngs, episodes=2)
     assert ee == pytest.approx(want)
     assert means["all"]["ee_slot_mean"] == pytest.approx(np.mean(want))
     assert mod.main([str(run), "--episodes", "1", "--out", str(tmp_path / "t.md")]) == 0

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc.analysis import mean_ci
+from rldc.analysis.stats import mean_ci
 from rldc.model.scenario import Scenario
 from rldc.run import experiment as X
 from rldc.run.checkpoint import load_checkpoint
@@ -213,6 +213,53 @@ def test_summary_interval_is_student_t(tmp_path: Path) -> None:
     assert ci95(v) == mean_ci(v).ci95 and ci95([3.0]) == 0.0
     s = train(_with({**TINY, "eval": {"episodes": 5, "every": 3}}, episodes=1), tmp_path / "r")
     assert s["eval_ee_ci95"] == pytest.approx(mean_ci(s["eval_ee"]).ci95)
+
+
+def test_the_one_interval_against_hand_computed_student_t() -> None:
+    """n = 5: sd = sqrt(2), t(0.975, 4) = 2.776; Welch with equal variances and sizes: df = 8."""
+    import rldc.analysis.stats as AS
+    import rldc.run.stats as RS
+
+    assert AS.mean_ci is RS.mean_ci and AS.t975 is RS.t975 and X.ci95 is RS.ci95  # one definition
+    e = RS.mean_ci([2.0, 4.0, 4.0, 4.0, 6.0])
+    assert (e.mean, e.n) == (4.0, 5) and e.std == pytest.approx(math.sqrt(2.0), rel=1e-12)
+    assert e.ci95 == pytest.approx(2.776 * math.sqrt(2.0) / math.sqrt(5.0), rel=1e-12)
+    w = AS.welch([2.0, 4.0, 4.0, 4.0, 6.0], [0.0, 2.0, 2.0, 2.0, 4.0])
+    assert w.mean == 2.0 and w.ci95 == pytest.approx(2.306 * math.sqrt(0.8), rel=1e-12)
+    assert AS.paired({0: 3.0, 1: 5.0, 2: 4.0}, {0: 1.0, 1: 3.0, 2: 2.0}).ci95 == 0.0
+
+
+# ------------------------------------------------------------------ loading a run back
+def test_load_run_reproduces_the_runs_own_evaluation(tmp_path: Path) -> None:
+    """B = 2 training environments: the rebuilt policy evaluates (B = 1) exactly as the run's
+    final evaluation did, through load_run and through evaluate_run."""
+    run = tmp_path / "r"
+    s = train(_with(TINY, batch_envs=2), run)
+    loaded = X.load_run(run)
+    assert loaded.sim.B == 2 and loaded.state["episode"] == 3 and loaded.config == s["config"]
+    values = X.evaluate(*loaded.evaluator(), 2, loaded.rngs)
+    assert values == s["eval_ee"]
+    assert evaluate_run(run)["eval_ee"] == s["eval_ee"]
+
+
+def test_deviation_study_through_load_run(tmp_path: Path) -> None:
+    """Before re-learning, the frozen policy is the run's: its evaluation is the run's own, and
+    the share of evaluation decisions in states the tables hold is 1 - the run's final
+    eval_unseen/unseen_<d>."""
+    from rldc.analysis.deviation import deviation_study
+    from rldc.run.logs import read_metrics_csv
+
+    run = tmp_path / "r"
+    s = train(_with(TINY, batch_envs=2), run)
+    res = deviation_study(run, episodes=1, eval_episodes=2, decisions=["lt", "ft"])
+    logged = read_metrics_csv(run)
+    assert set(res["decisions"]) == {"lt", "ft"} and res["trained_episodes"] == 3
+    for d, r in res["decisions"].items():
+        assert r["ee_before_mean"] == pytest.approx(s["eval_ee_mean"], rel=1e-12), d
+        unseen = logged[f"eval_unseen/unseen_{d}"][-1][1]
+        assert r["eval_states_seen"] == pytest.approx(1.0 - unseen, abs=1e-12), d
+    again = deviation_study(run, episodes=1, eval_episodes=2, decisions=["lt", "ft"])
+    assert again["decisions"] == res["decisions"]  # deterministic; the run is left as it was
 
 
 # ------------------------------------------------------------------ item 12: partial configs

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from rldc.analysis import load_runs, t975
+from rldc.analysis.stats import t975
+from rldc.analysis.sweeps import load_runs
 
 REPO = Path(__file__).resolve().parent.parent
 

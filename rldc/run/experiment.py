@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import errno
 import glob
-import math
 import os
 import shutil
 import signal
@@ -16,6 +15,7 @@ import subprocess
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from rldc.run import seeds
 from rldc.run.config import ConfigError, complete, scenario_from_cfg, validate
 from rldc.run.logs import Progress, RunLogger, custom_scalars_layout, write_json_atomic
 from rldc.run.metrics import RecordMeans
+from rldc.run.stats import ci95
 from rldc.sim.simulator import Simulator
 
 CHECKPOINT = "checkpoint.pt"
@@ -76,12 +77,16 @@ def clear_run(directory: str | Path) -> None:
                 os.unlink(p)
 
 
-def _flat(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mapping -> ``{"a.b.c": value}``; lists become tuples (hashable). Used to compare
+    configs (:func:`config_diff`) and to group the runs of a sweep (:mod:`rldc.analysis.sweeps`)."""
     out: dict[str, Any] = {}
     for k, v in tree.items():
         key = f"{prefix}{k}"
         if isinstance(v, Mapping):
-            out.update(_flat(v, key + "."))
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, list):
+            out[key] = tuple(v)
         else:
             out[key] = v
     return out
@@ -95,13 +100,18 @@ def config_diff(
     run: Mapping[str, Any], now: Mapping[str, Any], ignore: Sequence[str] = RESUMABLE_KEYS
 ) -> list[str]:
     """``["env.K: 500 in the run, 100 now", ...]`` for every differing key not in ``ignore``."""
-    a, b = _flat(run), _flat(now)
+    a, b = flatten(run), flatten(now)
     out = []
     for key in sorted(set(a) | set(b)):
         if _ignored(key, ignore) or a.get(key, "<unset>") == b.get(key, "<unset>"):
             continue
-        out.append(f"{key}: {a.get(key, '<unset>')} in the run, {b.get(key, '<unset>')} now")
+        was, now_ = (_shown(x.get(key, "<unset>")) for x in (a, b))
+        out.append(f"{key}: {was} in the run, {now_} now")
     return out
+
+
+def _shown(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value  # as the config writes it
 
 
 def check_resume(run_dir: str | Path, c: Mapping[str, Any]) -> tuple[dict, dict]:
@@ -313,11 +323,14 @@ def evaluate_episodes(
     rngs: dict[str, np.random.Generator],
     first: int = 0,
     on_record: Callable[[dict[str, np.ndarray]], None] | None = None,
+    *,
+    learn: bool = False,
 ) -> list[dict[str, Any]]:
     """:func:`evaluate` (evaluation episodes first .. first+episodes-1) returning each episode's
     :func:`run_episode` result (with the ``record/...`` means). Greedy DQN heads draw nothing
     from their generators at epsilon 0, so every generator of the training run is left as it was
-    (tested)."""
+    (tested). ``learn=True`` also hands every slot's rewards to the learners' ``update`` (the
+    deviation study's frozen learners record their own rewards there without learning)."""
     saved = {k: r.bit_generator.state for k, r in rngs.items()}
     out = []
     try:
@@ -326,21 +339,12 @@ def evaluate_episodes(
                 r.bit_generator.state = seeds.eval_stream_state(i, j)
             seed = seeds.eval_seed(i)
             out.append(
-                run_episode(sim, coord, seed=seed, epsilon=0.0, learn=False, on_record=on_record)
+                run_episode(sim, coord, seed=seed, epsilon=0.0, learn=learn, on_record=on_record)
             )
     finally:
         for k, r in rngs.items():
             r.bit_generator.state = saved[k]
     return out
-
-
-def ci95(values: Sequence[float]) -> float:
-    """Student-t 95% half-width of the mean (``rldc.analysis.mean_ci``, the one interval used by
-    summaries, reports and plots); 0.0 for fewer than 2 values (JSON holds no NaN)."""
-    from rldc.analysis import mean_ci
-
-    half = mean_ci(values).ci95
-    return float(half) if math.isfinite(half) else 0.0
 
 
 def run_meta(c: dict[str, Any]) -> dict[str, Any]:
@@ -428,9 +432,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
 
     torch.set_num_threads(c["threads"])
     sim, coord, rngs = build(c, device)
-    # Evaluation always runs single environments on the evaluation seeds, whatever train.batch_envs.
-    esim = Simulator(sim.sc, batch_size=1, seed=0)
-    ecoord = coord.on(esim)
+    esim, ecoord = evaluator(sim, coord)  # evaluation: single environments, evaluation seeds
     write_json_atomic(out / CONFIG, c)
     state = {"episode": 0, "global_step": 0, "wall_s": 0.0, "eval_history": []}
     resumed = False
@@ -606,6 +608,83 @@ def eval_name(episodes: int, first: int = 0, env: Mapping[str, Any] | None = Non
     return "eval_" + safe_name("+".join(parts)) + ".json"
 
 
+def evaluator(sim: Simulator, coord: Coordinator) -> tuple[Simulator, Coordinator]:
+    """A B = 1 simulator of ``sim``'s scenario and ``coord``'s policy acting on it (shared
+    learners): evaluation always runs single environments, whatever ``train.batch_envs``."""
+    esim = Simulator(sim.sc, batch_size=1, seed=0)
+    return esim, coord.on(esim)
+
+
+def run_config(run_dir: str | Path) -> dict[str, Any]:
+    """The validated config a saved run was trained with (``config.json``, else the config in
+    ``summary.json``); CheckpointError when the directory holds neither."""
+    import json
+
+    run = Path(run_dir)
+    if (run / CONFIG).exists():
+        return validate(json.loads((run / CONFIG).read_text()))
+    if (run / SUMMARY).exists():
+        data = json.loads((run / SUMMARY).read_text())
+        return validate(data.get("config", data))
+    raise ckpt.CheckpointError(f"{run} holds no config.json or summary.json")
+
+
+@dataclass
+class LoadedRun:
+    """A saved run rebuilt from its directory by :func:`load_run`."""
+
+    path: Path
+    config: dict[str, Any]  # the run's validated config, as trained
+    sim: Simulator  # the training simulator (B = train.batch_envs) of the (overridden) scenario
+    coord: Coordinator  # the policy, with the checkpoint's learners loaded
+    rngs: dict[str, np.random.Generator]  # the policy's generators as built (evaluation re-seeds)
+    state: dict[str, Any]  # the checkpoint's training state (episode, global_step, ...)
+
+    def evaluator(self) -> tuple[Simulator, Coordinator]:
+        """:func:`evaluator` of this run: its B = 1 simulator and policy."""
+        return evaluator(self.sim, self.coord)
+
+
+def load_run(
+    run_dir: str | Path,
+    *,
+    env: Mapping[str, Any] | None = None,
+    algo: Mapping[str, str] | None = None,
+    device: str | None = None,
+) -> LoadedRun:
+    """Rebuild a saved run: its config (:func:`run_config`), simulator and coordinator
+    (:func:`build`) with the checkpoint's policy loaded (the checkpoint must match the config).
+
+    ``env`` overrides scenario parameters (not ``T`` or ``no_swarm``, fixed by the trained run),
+    ``algo`` replaces decisions by fixed rules (e.g. ``{"ft": "greedy"}``: the other learners keep
+    their trained state); ``device`` defaults to the run's. Raises CheckpointError (no checkpoint,
+    no config, or a policy that cannot act on the overridden scenario) or ConfigError."""
+    run = Path(run_dir)
+    if not (run / CHECKPOINT).exists():
+        raise ckpt.CheckpointError(f"no checkpoint in {run} (expected {run / CHECKPOINT})")
+    c = run_config(run)
+    env = dict(env or {})
+    for key in env:
+        if key not in c["env"]:
+            from rldc.run.config import unknown_key_message
+
+            raise ConfigError(unknown_key_message(f"env.{key}"))
+        if key in ("T", "no_swarm"):
+            raise ConfigError(f"env.{key}: fixed by the trained run, cannot be changed here")
+    e = validate(dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}))
+    _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
+    sim, coord, rngs = build(e, resolve_device(c["device"] if device is None else device))
+    try:
+        coord.load_state_dict(payload["coordinator"])
+    except (ValueError, KeyError, RuntimeError) as err:
+        what = ", ".join(f"env.{k}={v}" for k, v in env.items()) or "this scenario"
+        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ckpt.CheckpointError(
+            f"the policy in {run} cannot act with {what}: {first_line}"
+        ) from None
+    return LoadedRun(run, c, sim, coord, rngs, payload["state"])
+
+
 def evaluate_run(
     run_dir: str | Path,
     episodes: int | None = None,
@@ -618,45 +697,17 @@ def evaluate_run(
     overrides, e.g. ``{"K": 1000, "v": 30.0}``). Writes ``<run>/eval_<what>.json`` (see
     :func:`eval_name`) and returns the result, with its ``path``."""
     run = Path(run_dir)
-    summary_path = run / SUMMARY
-    cfg_path = run / CONFIG
     if not (run / CHECKPOINT).exists():
         raise ckpt.CheckpointError(f"no checkpoint in {run} (expected {run / CHECKPOINT})")
-    import json
-
-    source = cfg_path if cfg_path.exists() else summary_path
-    if not source.exists():
-        raise ckpt.CheckpointError(f"{run} holds no config.json or summary.json")
-    data = json.loads(source.read_text())
-    c = validate(data.get("config", data) if source == summary_path else data)
+    c = run_config(run)
     n = c["eval"]["episodes"] if episodes is None else episodes
     if not isinstance(n, int) or n < 1:
         raise ConfigError(f"episodes={n!r}: must be an integer >= 1")
     if not isinstance(first, int) or first < 0:
         raise ConfigError(f"first={first!r}: must be an integer >= 0")
     env = dict(env or {})
-    for key in env:
-        if key not in c["env"]:
-            from rldc.run.config import unknown_key_message
-
-            raise ConfigError(unknown_key_message(f"env.{key}"))
-        if key in ("T", "no_swarm"):
-            raise ConfigError(f"env.{key}: fixed by the trained run, cannot be changed here")
-    e = dict(c, env={**c["env"], **env})
-    e = validate(e)
-    _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
-    sim, coord, rngs = build(e, resolve_device(c["device"]))
-    sim = Simulator(sim.sc, batch_size=1, seed=0)
-    coord = coord.on(sim)
-    try:
-        coord.load_state_dict(payload["coordinator"])
-    except (ValueError, KeyError, RuntimeError) as err:
-        what = ", ".join(f"env.{k}={v}" for k, v in env.items()) or "this scenario"
-        first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ckpt.CheckpointError(
-            f"the policy in {run} cannot act with {what}: {first_line}"
-        ) from None
-    values = evaluate(sim, coord, n, rngs, first=first)
+    loaded = load_run(run, env=env)
+    values = evaluate(*loaded.evaluator(), n, loaded.rngs, first=first)
     path = run / eval_name(n, first, env)
     result = {
         "eval_ee_mean": float(np.mean(values)),
@@ -666,7 +717,7 @@ def evaluate_run(
         "eval_episodes": n,
         "eval_first": first,
         "env_overrides": env,
-        "checkpoint_episode": payload["state"]["episode"],
+        "checkpoint_episode": loaded.state["episode"],
         "path": str(path),
     }
     write_json_atomic(path, result)

@@ -26,7 +26,7 @@ eval:
 hydra:
   callbacks:
     sweep_timer:
-      _target_: rldc.analysis.SweepTimer
+      _target_: rldc.run.callbacks.SweepTimer
   job:
     env_set:
       OMP_NUM_THREADS: "1"
