@@ -37,8 +37,8 @@ from torchrl.objectives import DQNLoss, SoftUpdate, ValueEstimators
 
 from rldc.envs.torchrl import DECISIONS, GROUPS, RLDCTorchEnv
 from rldc.model.scenario import Scenario
-from rldc.run.logs import RunLogger
 from rldc.run.seeds import eval_seed
+from rldc.run.writers import RunLogger
 
 
 @dataclass

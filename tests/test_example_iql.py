@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 from torchrl_iql import config, evaluate, train  # noqa: E402
 
-from rldc.run.logs import read_metrics_csv  # noqa: E402
+from rldc.run.writers import read_metrics_csv  # noqa: E402
 
 TINY = ["env.M=2", "env.N=4", "env.K=60", "env.W=900.0", "train.slots=20", "eval.episodes=4"]
 

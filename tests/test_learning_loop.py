@@ -348,7 +348,7 @@ def test_evaluation_never_changes_training(make_cfg, tmp_path: Path, learner: st
 
 
 def test_record_and_unseen_logging(make_cfg, tmp_path: Path) -> None:
-    from rldc.run.logs import read_metrics_csv
+    from rldc.run.writers import read_metrics_csv
 
     train(make_cfg("train.episodes=2", "eval.every=1", "tensorboard=false"), tmp_path)
     csv = read_metrics_csv(tmp_path / "metrics.csv")

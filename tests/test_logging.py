@@ -1,4 +1,5 @@
-"""Tests for rldc.run.logs: TensorBoard + CSV round trips, resume, JSON safety, progress."""
+"""Tests for rldc.run.writers (TensorBoard + CSV round trips, resume, JSON safety) and
+rldc.run.progress."""
 
 from __future__ import annotations
 
@@ -13,14 +14,9 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
 
-from rldc.run.logs import (
-    Progress,
-    RunLogger,
-    custom_scalars_layout,
-    read_metrics_csv,
-    write_json_atomic,
-)
-from rldc.run.logs import format_value as fmt
+from rldc.run.progress import Progress
+from rldc.run.progress import format_value as fmt
+from rldc.run.writers import RunLogger, custom_scalars_layout, read_metrics_csv, write_json_atomic
 
 
 def _events(run_dir: Path) -> EventAccumulator:

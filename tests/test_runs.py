@@ -247,7 +247,7 @@ def test_deviation_study_through_load_run(tmp_path: Path) -> None:
     the share of evaluation decisions in states the tables hold is 1 - the run's final
     eval_unseen/unseen_<d>."""
     from rldc.analysis.deviation import deviation_study
-    from rldc.run.logs import read_metrics_csv
+    from rldc.run.writers import read_metrics_csv
 
     run = tmp_path / "r"
     s = train(_with(TINY, batch_envs=2), run)

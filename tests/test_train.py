@@ -19,7 +19,7 @@ from rldc.model.scenario import Scenario
 from rldc.run.checkpoint import CheckpointError, load_checkpoint
 from rldc.run.config import ConfigError, validate
 from rldc.run.experiment import CRASH_ENV, RunError, evaluate_run, train
-from rldc.run.logs import read_metrics_csv
+from rldc.run.writers import read_metrics_csv
 from rldc.sim.simulator import Simulator
 
 from .conftest import REPO

@@ -27,9 +27,10 @@ from rldc.model.decisions import DECISIONS
 from rldc.run import checkpoint as ckpt
 from rldc.run import seeds
 from rldc.run.config import ConfigError, complete, scenario_from_cfg, validate
-from rldc.run.logs import Progress, RunLogger, custom_scalars_layout, write_json_atomic
 from rldc.run.metrics import RecordMeans
+from rldc.run.progress import Progress
 from rldc.run.stats import ci95
+from rldc.run.writers import RunLogger, custom_scalars_layout, write_json_atomic
 from rldc.sim.simulator import Simulator
 
 CHECKPOINT = "checkpoint.pt"
