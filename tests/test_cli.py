@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 
 from rldc.run.checkpoint import load_checkpoint
-from rldc.run.experiment import CRASH_ENV
 
 from .conftest import REPO
 
+CRASH = str(REPO / "tests" / "crash_train.py")
 TINY = ["env=tiny", "train.slots=10", "eval.episodes=2", "eval.every=2", "progress=off"]
 
 
@@ -27,8 +27,12 @@ def _env(extra: dict | None = None) -> dict:
     return {**os.environ, "PYTHONPATH": path, **(extra or {})}
 
 
-def _train(args: list[str], cwd: Path, extra: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rldc.cli.train", *args], cwd=cwd, env=_env(extra),
+def _train(
+    args: list[str], cwd: Path, extra: dict | None = None, crash_after: int | None = None
+) -> subprocess.CompletedProcess:
+    """rldc-train; with ``crash_after=N`` killed right after episode N (tests/crash_train.py)."""
+    cmd = ["-m", "rldc.cli.train"] if crash_after is None else [CRASH, str(crash_after)]
+    return subprocess.run([sys.executable, *cmd, *args], cwd=cwd, env=_env(extra),
                           capture_output=True, text=True, timeout=300)  # fmt: skip
 
 
@@ -44,7 +48,7 @@ def test_run_lifecycle(tmp_path: Path) -> None:
     """Existing run refused; refused resume one line, run unchanged; resume alone continues with
     the saved config and writes only there; overwrite starts afresh; bad keys are one line."""
     args = [*TINY, "train.episodes=3", "train.checkpoint_every=1"]
-    r = _train(args, tmp_path, {CRASH_ENV: "2"})
+    r = _train(args, tmp_path, crash_after=2)
     assert r.returncode == 3, r.stderr
     (run,) = (tmp_path / "runs" / "default").iterdir()
     assert "=" not in run.name and "," not in run.name

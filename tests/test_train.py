@@ -18,7 +18,7 @@ from rldc.learners.tabular import TabularLearner
 from rldc.model.scenario import Scenario
 from rldc.run.checkpoint import CheckpointError, load_checkpoint
 from rldc.run.config import ConfigError, validate
-from rldc.run.experiment import CRASH_ENV, RunError, evaluate_run, train
+from rldc.run.experiment import RunError, evaluate_run, train
 from rldc.run.writers import read_metrics_csv
 from rldc.sim.simulator import Simulator
 
@@ -105,9 +105,15 @@ def test_sum_is_T_times_mean_for_one_env(make_cfg, tmp_path: Path) -> None:
 
 
 # --------------------------------------------------------------------------- resume
-def _run_cli(args: list[str], cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+def _run_cli(
+    args: list[str], cwd: Path, env: dict | None = None, crash_after: int | None = None
+) -> subprocess.CompletedProcess:
+    """rldc-train; with ``crash_after=N`` killed right after episode N (tests/crash_train.py)."""
     full = {**os.environ, **(env or {})}
-    return subprocess.run([sys.executable, "-m", "rldc.cli.train", *args], cwd=cwd, env=full,
+    cmd = ["-m", "rldc.cli.train"]
+    if crash_after is not None:
+        cmd = [str(REPO / "tests" / "crash_train.py"), str(crash_after)]
+    return subprocess.run([sys.executable, *cmd, *args], cwd=cwd, env=full,
                           capture_output=True, text=True, timeout=600)  # fmt: skip
 
 
@@ -117,7 +123,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path: Path) -> None:
     full_dir, cut_dir = tmp_path / "full", tmp_path / "cut"
     r = _run_cli([*common, f"hydra.run.dir={full_dir}"], tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _run_cli([*common, f"hydra.run.dir={cut_dir}"], tmp_path, {CRASH_ENV: "3"})
+    r = _run_cli([*common, f"hydra.run.dir={cut_dir}"], tmp_path, crash_after=3)
     assert r.returncode == 3, r.stderr  # killed after episode 3, checkpoint from episode 2
     _, partial = load_checkpoint(cut_dir / "checkpoint.pt")
     assert partial["state"]["episode"] == 2

@@ -44,7 +44,6 @@ RESUMABLE_KEYS = (
 # The files a run writes (removed by train.overwrite=true); Hydra's .hydra/ and log are the CLI's.
 RUN_FILES = (CHECKPOINT, CHECKPOINT + ".tmp", SUMMARY, CONFIG, "metrics.csv",
              "events.out.tfevents.*", "eval_*.json", "replay*")  # fmt: skip
-CRASH_ENV = "RLDC_CRASH_AFTER_EPISODE"  # tests: simulate a kill right after this episode
 
 
 class RunError(RuntimeError):
@@ -455,7 +454,6 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     slots_per_episode = tr["slots"] * tr["batch_envs"]
     last_eval: list[float] = state.get("last_eval", [])
     t_mark = time.perf_counter()  # wall time is accumulated into state["wall_s"] at each save
-    crash_after = int(os.environ.get(CRASH_ENV, "-1"))
 
     saved_episode = state["episode"] if resumed else None
 
@@ -552,8 +550,6 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             every = tr["checkpoint_every"]
             if (every and (episode + 1) % every == 0) or episode + 1 == tr["episodes"]:
                 save()
-            if episode + 1 == crash_after:
-                os._exit(3)
             if stop.signum is not None and episode + 1 < tr["episodes"]:
                 if saved_episode != episode + 1:
                     save()
