@@ -37,6 +37,7 @@ from torchrl.objectives import DQNLoss, SoftUpdate, ValueEstimators
 
 from rldc.envs.torchrl import DECISIONS, GROUPS, RLDCTorchEnv
 from rldc.model.scenario import Scenario
+from rldc.run import metrics as M
 from rldc.run.seeds import eval_seed
 from rldc.run.writers import RunLogger
 
@@ -222,15 +223,15 @@ def train(c: dict[str, Any]) -> dict[str, Any]:
         for e in explore:
             e.step(batch.numel() // (env.batch_size.numel() or 1))
         collector.update_policy_weights_()
-        scalars = {"charts/ee_episode": float(batch["next", "ee"].mean())}
-        scalars.update({f"losses/{g}": v for g, v in sums.items()})
+        scalars = {M.EE_EPISODE: float(batch["next", "ee"].mean())}
+        scalars.update({M.decision_tag("loss", g): v for g, v in sums.items()})  # g: a group
         every = int(c["eval"]["every_batches"])
         if every and (i + 1) % every == 0:
-            scalars["eval/ee"] = float(np.mean(evaluate(c, greedy, int(c["eval"]["episodes"]))))
+            scalars[M.EVAL_EE] = float(np.mean(evaluate(c, greedy, int(c["eval"]["episodes"]))))
         logger.scalars(step, scalars)
     collector.shutdown()
     values = evaluate(c, greedy, int(c["eval"]["episodes"]))
-    logger.scalars(step, {"eval/ee": float(np.mean(values))})
+    logger.scalars(step, {M.EVAL_EE: float(np.mean(values))})
     logger.close()
     summary = {
         "eval_ee": values,

@@ -258,7 +258,7 @@ def test_checkpoint_round_trip_gives_identical_q_values_and_actions() -> None:
     active = np.ones(act.shape, dtype=bool)
     ma = a.update(state, act, reward, state, mask, active, done=False)
     mb = b.update(state, act, reward, state, mask, active, done=False)
-    assert ma == mb and "losses/ft" in ma and ma["replay/ft"] == a.size()
+    assert ma == mb and "loss" in ma and ma["replay"] == a.size()
     for pa, pb in zip(a.head.net.parameters(), b.head.net.parameters()):
         assert torch.equal(pa, pb)
 
@@ -324,6 +324,30 @@ BASE = [
     "learner.warmup=50", "learner.batch_size=32", "learner.buffer_size=1000",
     "learner.hidden=[32,32]", "tensorboard=false", "progress=off", "device=cpu",
 ]  # fmt: skip
+
+
+def test_every_tag_a_run_writes_is_named_in_metrics(tmp_path: Path) -> None:
+    """DQN heads report quantities (loss, q, ...); the tags are rldc.run.metrics' names."""
+    import re
+
+    from rldc.run import metrics as M
+    from rldc.run.experiment import train
+    from rldc.run.writers import read_metrics_csv
+
+    train(_cfg([*BASE, "train.slots=10", "learner.warmup=8", "eval.every=1"]), tmp_path)
+    tags = set(read_metrics_csv(tmp_path))
+    d = "(er|ap|lt|dc|ft|td)"
+    fixed = {M.EE_EPISODE, M.EE_SUM, M.EPSILON, M.GUIDE, M.SPS, M.EVAL_EE, M.HPARAM_EVAL_EE}
+    named = [re.escape(t).replace(re.escape("{d}"), d) for t in M.DECISION_TAGS.values()]
+    named += ["record/.+", f"{M.UNSEEN}/\\w+_{d}"]
+
+    def is_named(tag: str) -> bool:
+        tag = tag.removeprefix(M.EVAL)
+        return tag in fixed or any(re.fullmatch(p, tag) for p in named)
+
+    assert [t for t in sorted(tags) if not is_named(t)] == []
+    for q in ("reward", "executed", "table_size", "replay", "grad_steps", "loss", "q", "grad_norm"):
+        assert M.decision_tag(q, "er") in tags, q
 
 
 @pytest.mark.parametrize(

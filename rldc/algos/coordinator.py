@@ -36,6 +36,8 @@ class Learner(Protocol):
     ``update`` gets only executed decisions as active rows; ``steps`` (B, n_agents), when given,
     is how many slots each transition spans (the bootstrap is discounted by sigma**steps).
     ``done`` is a true terminal; the episode end is a time limit and is bootstrapped through.
+    ``update`` returns what it wants logged as ``{quantity: value}`` (e.g. ``loss``; the
+    coordinator keys it by decision, :mod:`rldc.run.metrics` names the tags).
     """
 
     def act(self, state: NDArray, mask: NDArray[np.bool_], epsilon: float) -> NDArray[np.int64]: ...
@@ -214,14 +216,16 @@ class Coordinator:
         record: dict[str, np.ndarray],
         next_obs: dict[str, np.ndarray],
         done: bool,
-    ) -> dict[str, float]:
+    ) -> dict[tuple[str, str], float]:
         """Compute the six rewards from the slot record and update the learned decisions.
 
         ``done`` marks the episode's last slot: a time limit, bootstrapped through (pending
         transitions are completed with the final observation). Only decisions that took effect
         (the record's ``executed_<d>``; ER always, with the executed choice) are learned; an
-        unexecuted decision stores nothing. Returns the mean reward of each decision over its
-        active agents and the share of agents whose decision took effect (for logging).
+        unexecuted decision stores nothing. Returns ``{(quantity, decision): value}`` for logging
+        (tags: :mod:`rldc.run.metrics`): the mean ``reward`` of each decision over its active
+        agents, the share of agents whose decision took effect (``executed``) and what the
+        learners' updates report.
         """
         eps = record["eps"]
         rew = R.decision_rewards(record, self.sim.sc, self.reward_modes, self.ap)
@@ -229,11 +233,11 @@ class Coordinator:
         active["er"] = np.ones_like(eps)  # ER is learned every slot, with the executed choice
         executed = dict(actions)
         executed["er"] = eps.astype(np.int64)  # a forced return counts as "return"
-        metrics = {}
+        metrics: dict[tuple[str, str], float] = {}
         for d in DECISIONS:
             if active[d].any():
-                metrics[f"rewards/{d}"] = float(rew[d][active[d]].mean())
-            metrics[f"executed/{d}"] = float(record[f"executed_{d}"].mean())
+                metrics["reward", d] = float(rew[d][active[d]].mean())
+            metrics["executed", d] = float(record[f"executed_{d}"].mean())
         self._t += 1
         if not self.learners:
             return metrics
@@ -250,12 +254,10 @@ class Coordinator:
                 )
                 continue
             if active[d].any():
-                metrics.update(
-                    learner.update(
-                        states[d], executed[d], rew[d], next_states[d], next_obs[f"mask_{d}"],
-                        active[d], False,
-                    ) or {}
-                )  # fmt: skip
+                metrics.update(_of(d, learner.update(
+                    states[d], executed[d], rew[d], next_states[d], next_obs[f"mask_{d}"],
+                    active[d], False,
+                )))  # fmt: skip
         for d in FOLLOWER_DECISIONS:
             if d in self.learners and active[d].any():
                 self._pending_f[d] = (states[d], executed[d], rew[d], active[d])
@@ -267,24 +269,24 @@ class Coordinator:
 
     def _flush_followers(
         self, next_states: dict[str, NDArray], next_obs: dict[str, np.ndarray]
-    ) -> dict[str, float]:
+    ) -> dict[tuple[str, str], float]:
         """Complete last slot's follower transitions with their next states."""
-        metrics: dict[str, float] = {}
+        metrics: dict[tuple[str, str], float] = {}
         for d, (s, a, r, act) in self._pending_f.items():
             out = self.learners[d].update(
                 s, a, r, next_states[d], next_obs[f"mask_{d}"], act, False
             )
-            metrics.update(out or {})
+            metrics.update(_of(d, out))
         self._pending_f = {}
         return metrics
 
     def _update_ap_deferred(
         self, learner, states, obs, executed, reward, next_states, next_obs, done
-    ) -> dict[str, float]:
+    ) -> dict[tuple[str, str], float]:
         """since_placement: a placement is rewarded, with the tasks computed under it, at the
         leader's next return (the next AP decision, k slots later: the bootstrap is discounted
         by sigma**k) or at the end of the episode (bootstrapped through the time limit)."""
-        metrics: dict[str, float] = {}
+        metrics: dict[tuple[str, str], float] = {}
         eps = executed["er"].astype(bool)
         t = self._t - 1  # this slot
         if self._pending is None:
@@ -297,24 +299,20 @@ class Coordinator:
         pend = self._pending
         due = pend["valid"] & eps
         if due.any():
-            metrics.update(
-                learner.update(
-                    pend["state"], pend["action"], reward, states["ap"], obs["mask_ap"], due,
-                    False, np.maximum(t - pend["t"], 1),
-                ) or {}
-            )  # fmt: skip
+            metrics.update(_of("ap", learner.update(
+                pend["state"], pend["action"], reward, states["ap"], obs["mask_ap"], due,
+                False, np.maximum(t - pend["t"], 1),
+            )))  # fmt: skip
         pend["state"][eps] = states["ap"][eps]
         pend["action"][eps] = executed["ap"][eps]
         pend["t"][eps] = t
         pend["valid"] |= eps
         if done and pend["valid"].any():
             final = np.where(eps, 0.0, reward)  # a placement made in the last slot earned nothing
-            metrics.update(
-                learner.update(
-                    pend["state"], pend["action"], final, next_states["ap"], next_obs["mask_ap"],
-                    pend["valid"], False, np.maximum(t + 1 - pend["t"], 1),
-                ) or {}
-            )  # fmt: skip
+            metrics.update(_of("ap", learner.update(
+                pend["state"], pend["action"], final, next_states["ap"], next_obs["mask_ap"],
+                pend["valid"], False, np.maximum(t + 1 - pend["t"], 1),
+            )))  # fmt: skip
             pend["valid"][:] = False
         return metrics
 
@@ -337,3 +335,8 @@ class Coordinator:
             lr.load_state_dict(d["learners"][name])
         self.ap.load_state_dict(d["ap"])
         self._pending = d["pending"]
+
+
+def _of(decision: str, metrics: dict[str, float] | None) -> dict[tuple[str, str], float]:
+    """A learner's update metrics ``{quantity: value}`` keyed by ``(quantity, decision)``."""
+    return {(q, decision): v for q, v in (metrics or {}).items()}

@@ -141,8 +141,9 @@ class DQNLearner:
         """Store the active (env, agent) transitions, run the scheduled gradient steps.
         ``steps`` (B, n_agents): slots each transition spans (bootstrap gamma ** steps).
 
-        Returns ``replay/<d>`` always and ``losses/<d>``, ``q/<d>`` (mean Q(s,a) of the sampled
-        batches, normalised units), ``grad_norm/<d>`` (pre-clipping) when a step ran.
+        Returns ``replay`` (the buffer's size) always and ``grad_steps``, ``loss``, ``q`` (mean
+        Q(s,a) of the sampled batches, normalised units), ``grad_norm`` (pre-clipping) when a step
+        ran (the coordinator keys them by decision; tags: :mod:`rldc.run.metrics`).
         """
         rows = self._rows(state, "state")
         B = rows.shape[0] // self.n_agents
@@ -173,12 +174,12 @@ class DQNLearner:
                 else torch.from_numpy(np.asarray(steps, dtype=np.int64).reshape(-1)[idx]),
             )
         out = self.head.update()
-        metrics = {f"replay/{d}": float(self.head.replay_size())}
+        metrics = {"replay": float(self.head.replay_size())}
         if out is not None:
-            metrics[f"charts/grad_steps_{d}"] = out["steps"]
-            metrics[f"losses/{d}"] = out["loss"]
-            metrics[f"q/{d}"] = out["q_mean"]
-            metrics[f"grad_norm/{d}"] = out["grad_norm"]
+            metrics["grad_steps"] = out["steps"]
+            metrics["loss"] = out["loss"]
+            metrics["q"] = out["q_mean"]
+            metrics["grad_norm"] = out["grad_norm"]
         return metrics
 
     # ------------------------------------------------------------------- persistence

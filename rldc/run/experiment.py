@@ -25,6 +25,7 @@ from rldc.algos.coordinator import Coordinator
 from rldc.learners.config import learner_config
 from rldc.model.decisions import DECISIONS
 from rldc.run import checkpoint as ckpt
+from rldc.run import metrics as M
 from rldc.run import seeds
 from rldc.run.config import ConfigError, complete, scenario_from_cfg, validate
 from rldc.run.metrics import RecordMeans
@@ -256,14 +257,16 @@ def run_episode(
 
     ``epsilon``: a rate, or a function of the episode's slot t giving it; ``guide`` likewise the
     probability of heuristic-guided exploration (:meth:`Coordinator.act`). Returns the episode's
-    E^effi (time average and Algorithm 1's sum), the mean learner metrics and the ``record/...``
-    per-slot means (:mod:`rldc.run.metrics`). ``on_record`` is called with every slot record."""
+    E^effi (time average and Algorithm 1's sum), under ``rewards`` the episode means of what the
+    coordinator reports per decision (rewards, executed shares, learner metrics) by tag, and the
+    ``record/...`` per-slot means (:mod:`rldc.run.metrics`). ``on_record`` is called with every
+    slot record."""
     obs = sim.reset(seed=seed)
     coord.reset()
     T = sim.sc.T
     ee = np.zeros((T, sim.B))
-    sums: dict[str, float] = {}
-    counts: dict[str, int] = {}
+    sums: dict[tuple[str, str], float] = {}
+    counts: dict[tuple[str, str], int] = {}
     rec_means = RecordMeans(sim.sc.kappa)
     eps_of = epsilon if callable(epsilon) else (lambda t: epsilon)
     for t in range(T):
@@ -284,20 +287,21 @@ def run_episode(
         "ee_mean": float(ee.mean()),  # time-average E^effi (P1), averaged over the B envs
         "ee_sum": float(ee.sum(axis=0).mean()),  # Algorithm 1's per-episode sum
     }
-    out["rewards"] = {k: sums[k] / counts[k] for k in sums}
+    out["rewards"] = M.decision_scalars({k: sums[k] / counts[k] for k in sums})
     serving = sim.sc.n_serving
     out["record"] = rec_means.means(serving)
     return out
 
 
 def learner_stats(coord: Coordinator, prefix: str) -> dict[str, float]:
-    """``<prefix>/<stat>_<decision>`` of every learner offering ``stats()`` (tabular: the share
-    of decisions taken in unseen states since the last call)."""
+    """``<prefix>/<stat>_<decision>`` (:func:`rldc.run.metrics.stats_tag`) of every learner
+    offering ``stats()`` (tabular: the share of decisions taken in unseen states since the last
+    call)."""
     out: dict[str, float] = {}
     for d, learner in coord.learners.items():
         stats = getattr(learner, "stats", None)
         if stats is not None:
-            out.update({f"{prefix}/{k}_{d}": v for k, v in stats().items()})
+            out.update({M.stats_tag(prefix, k, d): v for k, v in stats().items()})
     return out
 
 
@@ -358,18 +362,6 @@ def _flat_hparams(c: dict[str, Any]) -> dict[str, Any]:
         for k, v in c[group].items():
             keep[f"{group}.{k}"] = v if isinstance(v, int | float | str | bool) else str(v)
     return keep
-
-
-LAYOUT = {
-    "rldc": {
-        "energy efficiency (bit/J)": ["charts/ee_episode", "eval/ee"],
-        "rewards": ["rewards/.*"],
-        "learners": ["tables/.*", "losses/.*", "q/.*", "grad_norm/.*", "replay/.*"],
-        "policy (per slot)": ["record/.*"],
-        "executed share": ["executed/.*"],
-        "unseen tabular states": ["unseen/.*", "eval_unseen/.*"],
-    }
-}
 
 
 class _StopSignals:
@@ -447,7 +439,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     purge = state["global_step"] + 1 if resumed else None
     logger = RunLogger(out, purge_step=purge, tensorboard=c["tensorboard"])
     if not resumed and c["tensorboard"]:
-        custom_scalars_layout(logger, LAYOUT)
+        custom_scalars_layout(logger, M.LAYOUT)
     enabled = {"auto": None, "on": True, "off": False}[c["progress"]]
     progress = Progress(tr["episodes"], enabled=enabled, desc="episode", units={"ee": "bit/J"})
     progress.update(state["episode"])
@@ -489,12 +481,12 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     def run_eval(step: int, episode: int) -> list[float]:
         """Evaluate, log eval/ee, the greedy policy's record/... means and (tabular) the share
         of its decisions in unseen states; append to the eval history."""
-        train_stats = learner_stats(coord, "unseen")  # the training decisions so far
+        train_stats = learner_stats(coord, M.UNSEEN)  # the training decisions so far
         results = evaluate_episodes(esim, ecoord, ev["episodes"], rngs)
         values = [r["ee_mean"] for r in results]
-        scalars = {"eval/ee": float(np.mean(values)), **learner_stats(coord, "eval_unseen")}
+        scalars = {M.EVAL_EE: float(np.mean(values)), **learner_stats(coord, M.EVAL + M.UNSEEN)}
         for key in results[0]["record"]:
-            scalars[f"eval_{key}"] = float(np.mean([r["record"][key] for r in results]))
+            scalars[M.EVAL + key] = float(np.mean([r["record"][key] for r in results]))
         logger.scalars(step, scalars)
         if train_stats and step > 0:
             logger.scalars(step, train_stats)
@@ -533,15 +525,17 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
             step = state["global_step"]
             if (episode + 1) % tr["log_every"] == 0 or episode + 1 == tr["episodes"]:
                 scalars = {
-                    "charts/ee_episode": res["ee_mean"],
-                    "charts/ee_sum": res["ee_sum"],
-                    "charts/epsilon": epsilon(tr["slots"] - 1),
-                    "charts/guide": guide(tr["slots"] - 1),
-                    "charts/sps": slots_per_episode / dt,
+                    M.EE_EPISODE: res["ee_mean"],
+                    M.EE_SUM: res["ee_sum"],
+                    M.EPSILON: epsilon(tr["slots"] - 1),
+                    M.GUIDE: guide(tr["slots"] - 1),
+                    M.SPS: slots_per_episode / dt,
                     **res["rewards"],
                     **res["record"],
                 }
-                scalars.update({f"tables/{d}": n for d, n in coord.table_sizes().items()})
+                scalars.update(
+                    {M.decision_tag("table_size", d): n for d, n in coord.table_sizes().items()}
+                )
                 logger.scalars(step, scalars)
             if (episode + 1) % ev["every"] == 0 or episode + 1 == tr["episodes"]:
                 if ev["episodes"] > 0:
@@ -582,7 +576,7 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
         "git_revision": git_revision(),
     }
     try:
-        logger.hparams(_flat_hparams(c), {"hparam/eval_ee": summary["eval_ee_mean"]})
+        logger.hparams(_flat_hparams(c), {M.HPARAM_EVAL_EE: summary["eval_ee_mean"]})
         logger.close()
         write_json_atomic(out / SUMMARY, summary)
     except OSError as err:

@@ -1,7 +1,10 @@
-"""Slot record -> scalars: what a policy does, per slot (the ``record/...`` TensorBoard tags).
+"""The TensorBoard tags of a run, and slot record -> scalars (the ``record/...`` tags).
 
-Every tag is named here. Values are means over the B environments of per-slot totals (counts,
-bits, J), averaged over an episode's slots by :class:`RecordMeans`.
+Every tag a run writes is named here: the loop's (``charts/...``, ``eval/...``, ``hparam/...``),
+the per-decision tags of what the coordinator and the learners report (they name quantities,
+e.g. ``("reward", "ft")`` or ``("loss", "ft")``; :func:`decision_tag` makes the tag), and the
+``record/...`` tags of what a policy does per slot: means over the B environments of per-slot
+totals (counts, bits, J), averaged over an episode's slots by :class:`RecordMeans`.
 """
 
 from __future__ import annotations
@@ -11,6 +14,58 @@ import math
 import numpy as np
 
 from rldc.model.scenario import Scenario
+
+# ---------------------------------------------------------------------- the loop's tags
+EE_EPISODE = "charts/ee_episode"  # a training episode's time-average E^effi (bit/J)
+EE_SUM = "charts/ee_sum"  # ... and Algorithm 1's per-episode sum
+EPSILON = "charts/epsilon"  # the exploration rate at the episode's last slot
+GUIDE = "charts/guide"  # the probability of heuristic-guided exploration, likewise
+SPS = "charts/sps"  # env-slots per second of the episode
+EVAL_EE = "eval/ee"  # mean greedy evaluation E^effi
+HPARAM_EVAL_EE = "hparam/eval_ee"  # the final evaluation, in TensorBoard's HParams table
+EVAL = "eval_"  # prefix of the greedy evaluation's record/... and unseen/... tags
+UNSEEN = "unseen"  # group of the learners' stats() (tabular: share of unseen states)
+
+# Per decision d: what the coordinator (reward, executed), the loop (table_size) and the learners
+# (DQN heads: replay, grad_steps, loss, q, grad_norm) report -> the tag.
+DECISION_TAGS = {
+    "reward": "rewards/{d}",  # mean reward over the decision's active agents
+    "executed": "executed/{d}",  # share of agents whose decision took effect
+    "table_size": "tables/{d}",  # Q-table entries (tabular) or replay transitions (DQN)
+    "replay": "replay/{d}",  # transitions in the replay buffer
+    "grad_steps": "charts/grad_steps_{d}",  # gradient steps of the update
+    "loss": "losses/{d}",
+    "q": "q/{d}",  # mean Q(s, a) of the sampled batches (normalised units)
+    "grad_norm": "grad_norm/{d}",  # before clipping
+}
+
+# TensorBoard's Custom Scalars layout of a run: {category: {chart title: [tag regexes]}}.
+LAYOUT = {
+    "rldc": {
+        "energy efficiency (bit/J)": [EE_EPISODE, EVAL_EE],
+        "rewards": ["rewards/.*"],
+        "learners": ["tables/.*", "losses/.*", "q/.*", "grad_norm/.*", "replay/.*"],
+        "policy (per slot)": ["record/.*"],
+        "executed share": ["executed/.*"],
+        "unseen tabular states": [f"{UNSEEN}/.*", f"{EVAL}{UNSEEN}/.*"],
+    }
+}
+
+
+def decision_tag(quantity: str, decision: str) -> str:
+    """The tag of a per-decision quantity: ``decision_tag("loss", "ft") == "losses/ft"``."""
+    return DECISION_TAGS[quantity].format(d=decision)
+
+
+def decision_scalars(values: dict[tuple[str, str], float]) -> dict[str, float]:
+    """``{(quantity, decision): value}`` (what the coordinator reports) -> ``{tag: value}``."""
+    return {decision_tag(q, d): v for (q, d), v in values.items()}
+
+
+def stats_tag(group: str, stat: str, decision: str) -> str:
+    """The tag of a learner's ``stats()`` entry: ``stats_tag(UNSEEN, "unseen", "ft")``."""
+    return f"{group}/{stat}_{decision}"
+
 
 ENERGY_TERMS = ("e_comp_L", "e_pro_L", "e_ret_L", "e_comp_F", "e_pro_F", "e_tx_F")
 DROPS = ("drop_unserved", "drop_lost", "drop_no_app", "drop_leader_no_app")
