@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from rldc.cli.evaluate import env_overrides
 from rldc.envs.pettingzoo import RLDCParallelEnv, random_actions
 from rldc.model.scenario import Scenario
 
@@ -25,32 +25,14 @@ POLICIES = ("random",)
 
 
 def parse_overrides(items: list[str]) -> dict[str, object]:
-    """``["K=1000", "v=30"]`` -> ``{"K": 1000, "v": 30.0}``, typed by the Scenario field types."""
-    types = {f.name: getattr(f.type, "__name__", f.type) for f in fields(Scenario)}
-    out: dict[str, object] = {}
+    """``["K=1000", "v=30"]`` -> ``{"K": 1000, "v": 30.0}``, typed as rldc-eval types ``env.*``."""
+    pairs = []
     for item in items:
         key, sep, raw = item.partition("=")
-        key, raw = key.strip(), raw.strip()
-        if not sep or not key:
+        if not sep or not key.strip():
             raise ValueError(f"--set {item!r}: expected KEY=VALUE")
-        if key not in types:
-            raise ValueError(f"--set {key}: unknown scenario parameter; known: {sorted(types)}")
-        kind = types[key]
-        try:
-            if kind == "bool":
-                low = raw.lower()
-                if low not in ("true", "false", "1", "0"):
-                    raise ValueError
-                out[key] = low in ("true", "1")
-            elif kind == "int":
-                out[key] = int(raw)
-            elif kind == "float":
-                out[key] = float(raw)
-            else:
-                out[key] = raw
-        except ValueError:
-            raise ValueError(f"--set {key}={raw!r}: expected a value of type {kind}") from None
-    return out
+        pairs.append((key, raw))
+    return env_overrides(pairs, where="--set ")
 
 
 def main(argv: list[str] | None = None) -> list[Path]:

@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterable
+from dataclasses import fields
 
+from rldc.model.scenario import Scenario
 from rldc.run.checkpoint import CheckpointError
-from rldc.run.config import ConfigError
+from rldc.run.config import ConfigError, suggest_key
 
 DESCRIPTION = """Greedy evaluation (epsilon = 0, no learning) of the policy saved in a run
 directory. Evaluation episode i uses the environment seed SeedSequence([2**31 - 1, i]), the same
@@ -45,27 +48,48 @@ def _number(key: str, text: str, low: int) -> int:
     return int(text)
 
 
-def _value(text: str):
-    import yaml
-
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
+def env_overrides(pairs: Iterable[tuple[str, str]], where: str = "env.") -> dict[str, object]:
+    """Scenario overrides typed by their :class:`~rldc.model.scenario.Scenario` fields, as
+    ``rldc-train``'s schema types ``env.<key>=``: ``[("K", "1000"), ("v", "30")]`` ->
+    ``{"K": 1000, "v": 30.0}`` (bools: true/false/1/0). ConfigError (one line, naming
+    ``<where><key>``) for an unknown parameter or a value of the wrong type."""
+    types = {f.name: getattr(f.type, "__name__", f.type) for f in fields(Scenario)}
+    out: dict[str, object] = {}
+    for key, raw in pairs:
+        key, raw = key.strip(), raw.strip()
+        if key not in types:
+            hint = suggest_key(f"env.{key}")
+            did = f" (did you mean {where}{hint[4:]}?)" if hint and hint.startswith("env.") else ""
+            raise ConfigError(f"{where}{key}: unknown scenario parameter{did}")
+        kind = types[key]
+        try:
+            if kind == "bool":
+                if raw.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                out[key] = raw.lower() in ("true", "1")
+            elif kind == "int":
+                out[key] = int(raw)
+            elif kind == "float":
+                out[key] = float(raw)
+            else:
+                out[key] = raw
+        except ValueError:
+            raise ConfigError(f"{where}{key}={raw!r}: expected a value of type {kind}") from None
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``rldc-eval``; returns the exit status (2 for a bad argument or run)."""
     ns = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     opts: dict[str, str] = {}
-    env: dict[str, object] = {}
+    pairs: list[tuple[str, str]] = []
     try:
         for a in ns.args:
             key, sep, value = a.partition("=")
             if not sep:
                 raise ConfigError(f"argument {a!r}: expected key=value (see rldc-eval --help)")
             if key.startswith("env."):
-                env[key[4:]] = _value(value)
+                pairs.append((key[4:], value))
             elif key in ("run", "episodes", "first"):
                 opts[key] = value
             else:
@@ -76,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("run=<run dir> is required (see rldc-eval --help)")
         episodes = _number("episodes", opts["episodes"], 1) if "episodes" in opts else None
         first = _number("first", opts["first"], 0) if "first" in opts else 0
+        env = env_overrides(pairs)
         from rldc.run.experiment import evaluate_run
 
         res = evaluate_run(opts["run"], episodes, first=first, env=env)
