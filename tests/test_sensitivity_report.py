@@ -167,3 +167,19 @@ def test_page_and_csv(sweeps: tuple[Path, Path], tmp_path: Path) -> None:
     a = next(r for r in lines if r["run"].endswith("noswarm/a"))
     assert a["system"] == "no_swarm" and float(a["ratio"]) == pytest.approx(1.5)
     assert a["verdict"] == "inconclusive (interval covers 1)"
+
+
+def test_deep_arm_pairs_learned_systems_by_training_seed(tmp_path: Path) -> None:
+    """RLDC / fixed swarm per seed: 330/300 = 1.1, 360/300 = 1.2, 390/300 = 1.3: mean 1.2,
+    half-width t(2) * 0.1 / sqrt(3) = 4.303 * 0.0577 = 0.248 -> [0.952, 1.448] covers 1;
+    fixed / no swarm: 300/200 = 1.5 for every seed: zero width, 'held'."""
+    deep = tmp_path / "deep"
+    for s, v in zip((0, 1, 2), (330.0, 360.0, 390.0)):
+        _run(deep, f"r{s}", swarm=True, ee=[v] * 2, seed=s, algo="rldc")
+        _run(deep, f"f{s}", swarm=True, ee=[300.0] * 2, seed=s, algo="fixed_swarm")
+        _run(deep, f"n{s}", swarm=False, ee=[200.0] * 2, seed=s, algo="no_swarm")
+    _run(deep, "r9", swarm=True, ee=[999.0] * 2, seed=9, algo="rldc")  # no partner: unpaired
+    text = "\n".join(S.deep_section(load_runs(deep)))
+    assert "| paper | rldc | 4 |" in text  # the system means use every seed
+    assert "| paper | RLDC > fixed swarm | 3 | 1.200 [0.952, 1.448] | inconclusive" in text
+    assert "| paper | fixed swarm > no swarm | 3 | 1.500 [1.500, 1.500] | held |" in text
