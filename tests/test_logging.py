@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +102,9 @@ def test_resume_with_purge_step_drops_later_rows(tmp_path: Path) -> None:
         for step in range(10):
             log.scalars(step, {"charts/ee": float(step)})
         log.scalars(7, {"eval/ee": 70.0})
+    # Event files sort by name: <seconds>.<host>.<pid>.<writer counter>. Within one second the
+    # counter decides and "10" sorts before "9" (a resume is never that fast outside a test).
+    time.sleep(1.0 - time.time() % 1.0 + 0.01)
     with RunLogger(tmp_path, purge_step=5) as log:
         assert log.last_step == 4
         for step in range(5, 8):

@@ -396,13 +396,166 @@ class _StopSignals:
         self._old.clear()
 
 
+class _Training:
+    """One run's training: its objects, counters and files (``train`` drives it).
+
+    ``state`` is what a checkpoint holds besides the coordinator and the generators: episode,
+    global_step (env-slots so far), wall_s, eval_history, eval_wall_s, last_eval, budget_slots.
+    """
+
+    def __init__(self, c: dict[str, Any], out: Path, payload: dict | None, device: str) -> None:
+        import torch
+
+        self.c, self.out = c, out
+        self.tr, self.ev = c["train"], c["eval"]
+        torch.set_num_threads(c["threads"])
+        self.sim, self.coord, self.rngs = build(c, device)
+        self.esim, self.ecoord = evaluator(self.sim, self.coord)  # single envs, evaluation seeds
+        write_json_atomic(out / CONFIG, c)
+        self.state: dict[str, Any] = {"episode": 0, "global_step": 0, "wall_s": 0.0,
+                                      "eval_history": []}  # fmt: skip
+        self.resumed = payload is not None
+        if payload is not None:
+            self.coord.load_state_dict(payload["coordinator"])
+            for k, r in self.rngs.items():
+                ckpt.set_numpy_rng_state(r, payload["rngs"][k])
+            ckpt.set_torch_rng_state(payload["torch_rng"])
+            self.state = payload["state"]
+        # On resume, events and CSV rows after the checkpoint (from the interrupted run) go.
+        purge = self.state["global_step"] + 1 if self.resumed else None
+        self.logger = RunLogger(out, purge_step=purge, tensorboard=c["tensorboard"])
+        if not self.resumed and c["tensorboard"]:
+            custom_scalars_layout(self.logger, M.LAYOUT)
+        enabled = {"auto": None, "on": True, "off": False}[c["progress"]]
+        self.progress = Progress(
+            self.tr["episodes"], enabled=enabled, desc="episode", units={"ee": "bit/J"}
+        )
+        self.progress.update(self.state["episode"])
+        self.slots_per_episode = self.tr["slots"] * self.tr["batch_envs"]
+        self.last_eval: list[float] = self.state.get("last_eval", [])
+        self.t_mark = time.perf_counter()  # wall time goes into state["wall_s"] at each save
+        self.saved_episode = self.state["episode"] if self.resumed else None
+        # The exploration schedule's budget (slots per environment) is the one the run started
+        # with: extending a finished run (a larger train.episodes on resume) keeps its schedule.
+        self.total_slots = self.state.setdefault(
+            "budget_slots", self.tr["episodes"] * self.tr["slots"]
+        )
+
+    def wall(self) -> float:
+        """Training wall seconds so far (over every session of the run)."""
+        return self.state["wall_s"] + (time.perf_counter() - self.t_mark)
+
+    def save(self) -> None:
+        """Checkpoint (after flushing the logs); RunError naming what is intact on OSError."""
+        now = time.perf_counter()
+        self.state["wall_s"] += now - self.t_mark
+        self.t_mark = now
+        self.state["last_eval"] = self.last_eval
+        payload = {
+            "state": self.state,
+            "coordinator": self.coord.state_dict(),
+            "rngs": {k: ckpt.numpy_rng_state(r) for k, r in self.rngs.items()},
+            "torch_rng": ckpt.torch_rng_state(),
+        }
+        try:
+            self.logger.flush()  # everything logged up to the checkpoint is on disk before it
+            meta = {**run_meta(self.c), "config": self.c}
+            ckpt.save_checkpoint(self.out / CHECKPOINT, payload, meta=meta)
+        except OSError as err:
+            kept = (
+                f"the last checkpoint (episode {self.saved_episode}) is intact; free space and "
+                f"continue with: {resume_command(self.out)}"
+                if self.saved_episode is not None
+                else "no checkpoint was written yet"
+            )
+            raise RunError(f"{os_error_line(err)}; {kept}") from err
+        self.saved_episode = self.state["episode"]
+
+    def evaluate(self, step: int, episode: int) -> list[float]:
+        """Evaluate, log eval/ee, the greedy policy's record/... means and (tabular) the share
+        of its decisions in unseen states; append to the eval history."""
+        coord = self.coord
+        train_stats = learner_stats(coord, M.UNSEEN)  # the training decisions so far
+        results = evaluate_episodes(self.esim, self.ecoord, self.ev["episodes"], self.rngs)
+        values = [r["ee_mean"] for r in results]
+        scalars = {M.EVAL_EE: float(np.mean(values)), **learner_stats(coord, M.EVAL + M.UNSEEN)}
+        for key in results[0]["record"]:
+            scalars[M.EVAL + key] = float(np.mean([r["record"][key] for r in results]))
+        self.logger.scalars(step, scalars)
+        if train_stats and step > 0:
+            self.logger.scalars(step, train_stats)
+        self.state["eval_history"].append([episode, float(np.mean(values)), step])
+        self.state.setdefault("eval_wall_s", []).append(self.wall())  # wall s at each evaluation
+        return values
+
+    def episode(self, episode: int) -> dict[str, Any]:
+        """Play and learn one training episode (B environments); log its scalars."""
+        tr, lr, total = self.tr, self.c["learner"], self.total_slots
+        first = episode * tr["slots"]
+
+        def epsilon(t: int) -> float:
+            return epsilon_at(lr, first + t, total)
+
+        def guide(t: int) -> float:
+            return guide_at(lr, first + t, total)
+
+        t0 = time.perf_counter()
+        seed = seeds.train_seed(self.c["seed"], episode)
+        learn = bool(self.coord.learners)
+        res = run_episode(
+            self.sim, self.coord, seed=seed, epsilon=epsilon, learn=learn, guide=guide
+        )
+        dt = time.perf_counter() - t0
+        self.state["episode"] = episode + 1
+        self.state["global_step"] += self.slots_per_episode
+        if (episode + 1) % tr["log_every"] == 0 or episode + 1 == tr["episodes"]:
+            scalars = {
+                M.EE_EPISODE: res["ee_mean"],
+                M.EE_SUM: res["ee_sum"],
+                M.EPSILON: epsilon(tr["slots"] - 1),
+                M.GUIDE: guide(tr["slots"] - 1),
+                M.SPS: self.slots_per_episode / dt,
+                **res["rewards"],
+                **res["record"],
+            }
+            sizes = self.coord.table_sizes()
+            scalars.update({M.decision_tag("table_size", d): n for d, n in sizes.items()})
+            self.logger.scalars(self.state["global_step"], scalars)
+        return res
+
+    def summary(self) -> dict[str, Any]:
+        """The run's summary.json (the final evaluation, the history, the budget, the config)."""
+        c, state, last = self.c, self.state, self.last_eval
+        wall, train_slots = self.wall(), state["global_step"]
+        return {
+            "eval_ee_mean": float(np.mean(last)) if last else 0.0,
+            "eval_ee_std": float(np.std(last)) if last else 0.0,
+            "eval_ee_ci95": ci95(last),
+            "eval_ee": [float(x) for x in last],
+            "eval_episodes": len(last),
+            "eval_history": state["eval_history"],  # [episode, eval E^effi, env-slots]
+            "eval_wall_s": state.get("eval_wall_s", []),
+            "train_episodes": state["episode"],
+            "train_slots": train_slots,
+            "wall_s": wall,
+            "slots_per_s": train_slots / wall if wall > 0 else 0.0,
+            "table_sizes": self.coord.table_sizes(),
+            "algo": c["algo"]["name"],
+            "learner": c["learner"]["kind"],
+            "seed": c["seed"],
+            "config": c,
+            "git_revision": git_revision(),
+        }
+
+
 def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     """Train (or resume) one run into ``out_dir``; returns and writes the summary.
 
-    ``cfg`` may be partial (a mapping or :class:`rldc.config.Config`): missing keys take the schema
-    defaults. Everything is checked before anything is written: a bad value raises ConfigError,
-    a refused resume or an existing run in ``out_dir`` (without ``train.overwrite``) RunError.
-    SIGINT/SIGTERM checkpoint after the current episode and raise :class:`Interrupted`.
+    ``cfg`` may be partial (a mapping or :class:`rldc.run.config.Config`): missing keys take the
+    schema defaults. Everything is checked before anything is written: a bad value raises
+    ConfigError, a refused resume or an existing run in ``out_dir`` (without
+    ``train.overwrite``) RunError. SIGINT/SIGTERM checkpoint after the current episode and raise
+    :class:`Interrupted`.
     """
     c = validate(complete(cfg))
     out = Path(out_dir)
@@ -420,164 +573,34 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     if not tr["resume"] and tr["overwrite"]:
         clear_run(out)
     out.mkdir(parents=True, exist_ok=True)
-    import torch
-
-    torch.set_num_threads(c["threads"])
-    sim, coord, rngs = build(c, device)
-    esim, ecoord = evaluator(sim, coord)  # evaluation: single environments, evaluation seeds
-    write_json_atomic(out / CONFIG, c)
-    state = {"episode": 0, "global_step": 0, "wall_s": 0.0, "eval_history": []}
-    resumed = False
-    if payload is not None:
-        coord.load_state_dict(payload["coordinator"])
-        for k, r in rngs.items():
-            ckpt.set_numpy_rng_state(r, payload["rngs"][k])
-        ckpt.set_torch_rng_state(payload["torch_rng"])
-        state = payload["state"]
-        resumed = True
-    # On resume, events and CSV rows after the checkpoint (from the interrupted run) are dropped.
-    purge = state["global_step"] + 1 if resumed else None
-    logger = RunLogger(out, purge_step=purge, tensorboard=c["tensorboard"])
-    if not resumed and c["tensorboard"]:
-        custom_scalars_layout(logger, M.LAYOUT)
-    enabled = {"auto": None, "on": True, "off": False}[c["progress"]]
-    progress = Progress(tr["episodes"], enabled=enabled, desc="episode", units={"ee": "bit/J"})
-    progress.update(state["episode"])
-    slots_per_episode = tr["slots"] * tr["batch_envs"]
-    last_eval: list[float] = state.get("last_eval", [])
-    t_mark = time.perf_counter()  # wall time is accumulated into state["wall_s"] at each save
-
-    saved_episode = state["episode"] if resumed else None
-
-    def save() -> None:
-        nonlocal t_mark, saved_episode
-        now = time.perf_counter()
-        state["wall_s"] += now - t_mark
-        t_mark = now
-        state["last_eval"] = last_eval
-        payload = {
-            "state": state,
-            "coordinator": coord.state_dict(),
-            "rngs": {k: ckpt.numpy_rng_state(r) for k, r in rngs.items()},
-            "torch_rng": ckpt.torch_rng_state(),
-        }
-        try:
-            logger.flush()  # everything logged up to the checkpoint is on disk before it
-            ckpt.save_checkpoint(out / CHECKPOINT, payload, meta={**run_meta(c), "config": c})
-        except OSError as err:
-            kept = (
-                f"the last checkpoint (episode {saved_episode}) is intact; free space and "
-                f"continue with: {resume_command(out)}"
-                if saved_episode is not None
-                else "no checkpoint was written yet"
-            )
-            raise RunError(f"{os_error_line(err)}; {kept}") from err
-        saved_episode = state["episode"]
-
-    # The exploration schedule's budget (slots per environment) is the one the run started with:
-    # extending a finished run (a larger train.episodes on resume) keeps its schedule.
-    total_slots = state.setdefault("budget_slots", tr["episodes"] * tr["slots"])
-
-    def run_eval(step: int, episode: int) -> list[float]:
-        """Evaluate, log eval/ee, the greedy policy's record/... means and (tabular) the share
-        of its decisions in unseen states; append to the eval history."""
-        train_stats = learner_stats(coord, M.UNSEEN)  # the training decisions so far
-        results = evaluate_episodes(esim, ecoord, ev["episodes"], rngs)
-        values = [r["ee_mean"] for r in results]
-        scalars = {M.EVAL_EE: float(np.mean(values)), **learner_stats(coord, M.EVAL + M.UNSEEN)}
-        for key in results[0]["record"]:
-            scalars[M.EVAL + key] = float(np.mean([r["record"][key] for r in results]))
-        logger.scalars(step, scalars)
-        if train_stats and step > 0:
-            logger.scalars(step, train_stats)
-        wall = state["wall_s"] + (time.perf_counter() - t_mark)
-        state["eval_history"].append([episode, float(np.mean(values)), step])
-        state.setdefault("eval_wall_s", []).append(wall)  # wall seconds at each evaluation
-        return values
-
-    if not resumed and ev["episodes"] > 0 and coord.learners:
-        # The untrained policy (zero tables: random tie-breaking) as the curve's starting point.
-        run_eval(0, 0)
+    run = _Training(c, out, payload, device)
+    if not run.resumed and ev["episodes"] > 0 and run.coord.learners:
+        run.evaluate(0, 0)  # the untrained policy (random tie-breaking): the curve's start
     stop = _StopSignals().install()
     try:
-        for episode in range(state["episode"], tr["episodes"]):
-            first = episode * tr["slots"]
-            lr = c["learner"]
-
-            def epsilon(t: int, first: int = first, lr: dict = lr) -> float:
-                return epsilon_at(lr, first + t, total_slots)
-
-            def guide(t: int, first: int = first, lr: dict = lr) -> float:
-                return guide_at(lr, first + t, total_slots)
-
-            t0 = time.perf_counter()
-            res = run_episode(
-                sim,
-                coord,
-                seed=seeds.train_seed(c["seed"], episode),
-                epsilon=epsilon,
-                learn=bool(coord.learners),
-                guide=guide,
-            )
-            dt = time.perf_counter() - t0
-            state["episode"] = episode + 1
-            state["global_step"] += slots_per_episode
-            step = state["global_step"]
-            if (episode + 1) % tr["log_every"] == 0 or episode + 1 == tr["episodes"]:
-                scalars = {
-                    M.EE_EPISODE: res["ee_mean"],
-                    M.EE_SUM: res["ee_sum"],
-                    M.EPSILON: epsilon(tr["slots"] - 1),
-                    M.GUIDE: guide(tr["slots"] - 1),
-                    M.SPS: slots_per_episode / dt,
-                    **res["rewards"],
-                    **res["record"],
-                }
-                scalars.update(
-                    {M.decision_tag("table_size", d): n for d, n in coord.table_sizes().items()}
-                )
-                logger.scalars(step, scalars)
-            if (episode + 1) % ev["every"] == 0 or episode + 1 == tr["episodes"]:
-                if ev["episodes"] > 0:
-                    last_eval = run_eval(step, episode + 1)
-            progress.update(1, ee=res["ee_mean"])
+        for episode in range(run.state["episode"], tr["episodes"]):
+            res = run.episode(episode)
+            done = episode + 1
+            if (done % ev["every"] == 0 or done == tr["episodes"]) and ev["episodes"] > 0:
+                run.last_eval = run.evaluate(run.state["global_step"], done)
+            run.progress.update(1, ee=res["ee_mean"])
             every = tr["checkpoint_every"]
-            if (every and (episode + 1) % every == 0) or episode + 1 == tr["episodes"]:
-                save()
-            if stop.signum is not None and episode + 1 < tr["episodes"]:
-                if saved_episode != episode + 1:
-                    save()
-                raise Interrupted(stop.signum, episode + 1, out)
+            if (every and done % every == 0) or done == tr["episodes"]:
+                run.save()
+            if stop.signum is not None and done < tr["episodes"]:
+                if run.saved_episode != done:
+                    run.save()
+                raise Interrupted(stop.signum, done, out)
     except BaseException:
-        logger.close()
+        run.logger.close()
         raise
     finally:
         stop.restore()
-        progress.close()
-    wall = state["wall_s"] + (time.perf_counter() - t_mark)
-    train_slots = state["global_step"]
-    summary = {
-        "eval_ee_mean": float(np.mean(last_eval)) if last_eval else 0.0,
-        "eval_ee_std": float(np.std(last_eval)) if last_eval else 0.0,
-        "eval_ee_ci95": ci95(last_eval),
-        "eval_ee": [float(x) for x in last_eval],
-        "eval_episodes": len(last_eval),
-        "eval_history": state["eval_history"],  # [episode, eval E^effi, env-slots]
-        "eval_wall_s": state.get("eval_wall_s", []),
-        "train_episodes": state["episode"],
-        "train_slots": train_slots,
-        "wall_s": wall,
-        "slots_per_s": train_slots / wall if wall > 0 else 0.0,
-        "table_sizes": coord.table_sizes(),
-        "algo": c["algo"]["name"],
-        "learner": c["learner"]["kind"],
-        "seed": c["seed"],
-        "config": c,
-        "git_revision": git_revision(),
-    }
+        run.progress.close()
+    summary = run.summary()
     try:
-        logger.hparams(_flat_hparams(c), {M.HPARAM_EVAL_EE: summary["eval_ee_mean"]})
-        logger.close()
+        run.logger.hparams(_flat_hparams(c), {M.HPARAM_EVAL_EE: summary["eval_ee_mean"]})
+        run.logger.close()
         write_json_atomic(out / SUMMARY, summary)
     except OSError as err:
         raise RunError(
