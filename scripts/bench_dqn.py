@@ -16,14 +16,19 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-from rldc.learners.dqn import DQNConfig, DQNHead, torchrl_reference_loss
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rldc.learners.dqn import DQNConfig, DQNHead  # noqa: E402
+from tests.oracles.dqn_reference import torchrl_reference_loss  # noqa: E402
 
 
 def _timer(fn: Callable[[], object], iters: int, device: torch.device) -> Callable[[], float]:

@@ -9,7 +9,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from rldc.learners.dqn import DQNConfig, DQNHead, torchrl_reference_loss
+from rldc.learners.dqn import DQNConfig, DQNHead
+from tests.oracles.dqn_reference import torchrl_reference_loss
 
 BACKENDS = [
     pytest.param({"replay": "ring"}, id="ring"),

@@ -11,7 +11,7 @@ development machine (torch 2.13, torchrl 0.14.1, obs_dim 32, 16 actions, hidden 
 256, 64 rows per store); quietest of three runs, ratio range over the runs in brackets:
 
 * **Loss: hand-written masked double-DQN.** torchrl's ``DQNLoss`` can take the next-state action
-  mask through ``QValueActor(action_mask_key=...)`` (see :func:`torchrl_reference_loss`; a test
+  mask through ``QValueActor(action_mask_key=...)`` (see ``tests/oracles/dqn_reference.py``; a test
   checks it gives the same loss), but a full gradient step with it costs 3.89 ms against 2.18 ms
   hand-written (x1.8 [1.4-1.8]). It also offers Huber only with delta 1 (``smooth_l1``) and no
   Q statistics; a next state without any valid action has to be fed to it as terminated.
@@ -61,7 +61,7 @@ from torch import nn
 
 from rldc.learners.config import DQNConfig
 
-__all__ = ["DQNConfig", "DQNHead", "torchrl_reference_loss"]
+__all__ = ["DQNConfig", "DQNHead"]
 
 _REPLAYS = ("ring", "torchrl")
 _KEYS = ("obs", "action", "reward", "next_obs", "next_mask", "discount")
@@ -593,79 +593,3 @@ class DQNHead:
             _warn_gen("replay sampling", rep["rng_device"], self._replay.gen)
             rep["rng"] = self._replay.gen.get_state()
         self._replay.load_state_dict(rep)
-
-
-def torchrl_reference_loss(head: DQNHead) -> Any:
-    """torchrl ``DQNLoss`` computing the same masked double-DQN loss as ``head`` (reference).
-
-    Returns ``loss_fn(batch) -> scalar loss`` for a replay batch dict. It copies the head's
-    current online and target weights (later changes to the head are not seen). Requires
-    ``huber_delta == 1`` (torchrl only offers ``smooth_l1``) and ``double=True``. The mask enters
-    through ``QValueActor(action_mask_key=...)``; a next state without any valid action is marked
-    terminated. Only one-slot transitions (discount gamma or 0) are expressible. Used by
-    ``scripts/bench_dqn.py`` and the tests, not by the head.
-    """
-    from tensordict import TensorDict
-    from tensordict.nn import TensorDictModule
-    from torchrl.modules import QValueActor
-    from torchrl.objectives import DQNLoss, ValueEstimators
-
-    if head.cfg.huber_delta != 1.0 or not head.cfg.double:
-        raise ValueError("torchrl_reference_loss needs huber_delta == 1 and double == True")
-    net = copy.deepcopy(head.net)
-    actor = QValueActor(
-        TensorDictModule(net, in_keys=["obs"], out_keys=["action_value"]),
-        in_keys=["obs"],
-        action_space="categorical",
-        action_mask_key="action_mask",
-    )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "no target network updater" notice
-        loss = DQNLoss(
-            actor,
-            loss_function="smooth_l1",
-            delay_value=True,
-            double_dqn=True,
-            action_space="categorical",
-        )
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=head.cfg.sigma)
-    _copy_target(loss, head)
-    scale = head.reward_scale
-
-    def loss_fn(b: dict[str, torch.Tensor]) -> torch.Tensor:
-        n = b["obs"].shape[0]
-        term = ((b["discount"] == 0) | ~b["next_mask"].any(1)).unsqueeze(1)
-        td = TensorDict(
-            {
-                "obs": b["obs"],
-                "action": b["action"],
-                "action_mask": torch.ones_like(b["next_mask"]),
-                "next": {
-                    "obs": b["next_obs"],
-                    "action_mask": b["next_mask"],
-                    "reward": (b["reward"] * scale).unsqueeze(1),
-                    "done": term,
-                    "terminated": term,
-                },
-            },
-            batch_size=[n],
-        )
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            return loss(td)["loss"]
-
-    loss_fn.module = loss  # type: ignore[attr-defined]
-    return loss_fn
-
-
-def _copy_target(loss: Any, head: DQNHead) -> None:
-    """Copy the head's target weights into a torchrl loss' target params (matched by order)."""
-    tgt = list(head.target.state_dict().values())
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "no target network updater" notice
-        params = list(loss.target_value_network_params.flatten_keys(".").values())
-    if len(params) != len(tgt):
-        raise RuntimeError("unexpected torchrl target parameter layout")
-    with torch.no_grad():
-        for p, t in zip(params, tgt):
-            p.data.copy_(t)
