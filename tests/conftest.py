@@ -2,15 +2,33 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from hypothesis import HealthCheck, settings
 from omegaconf import DictConfig
 
 import rldc.cli.train  # noqa: F401  (registers the schemas and the output-path resolver)
+
+# Hypothesis: derandomized always (every run, in CI and locally, draws the same examples, so a
+# suite that passed once keeps passing and a failure reproduces from the test name alone; no
+# example database either). ``HYPOTHESIS_PROFILE=explore`` draws fresh random examples for a
+# local bug hunt (a failure then prints the blob to reproduce it with ``@reproduce_failure``).
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    database=None,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile(
+    "explore", deadline=None, print_blob=True, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "rldc" / "conf")
 REPO = Path(__file__).resolve().parent.parent
