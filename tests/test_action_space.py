@@ -16,9 +16,7 @@ allowed action) refuses nothing. It compares that with the masks of the observat
 PettingZoo layouts and of both TorchRL layouts, driven in lockstep from one seed.
 
 Hypothesis runs derandomized (the ``ci`` profile of ``tests/conftest.py``). Scenarios reach 6
-leaders, 30 followers and 150 devices. Excluded combination: ``followers_only`` with
-``leader_stay`` (a refused absent return counts twice and stays "executed": the two xfail tests
-of ``tests/test_oracle_slot.py``).
+leaders, 30 followers and 150 devices.
 """
 
 from __future__ import annotations
@@ -77,7 +75,7 @@ def scenarios(draw: st.DrawFn) -> Scenario:
         if system != "swarm"
         else "followers_only",
         tile=draw(st.sampled_from(["origin", "centred"])),
-        leader_stay=system != "followers_only" and draw(st.booleans()),
+        leader_stay=draw(st.booleans()),
         follower_stay=draw(st.booleans()),
         E_max=draw(st.sampled_from([60e3, 300e3])),
         E_unit=10e3,
@@ -153,7 +151,7 @@ def check_full_space_slot(sim: Simulator, masks: dict, acts: dict, rec: dict, E0
     assert not rec["dc_switch"][dc_bad].any()
     assert not rec["executed_ft"][ft_bad].any()
     assert not rec["executed_td"][td_bad].any()
-    np.testing.assert_array_equal(rec["executed_er"], ~er_bad | g.absent)  # absent: see xfail
+    np.testing.assert_array_equal(rec["executed_er"], ~er_bad)
     np.testing.assert_array_equal(rec["executed_ap"], rec["eps"])
     np.testing.assert_array_equal(rec["executed_dc"], ~attempt | rec["dc_switch"])
     if not sc.no_swarm:  # TD takes effect while the (new) leader hovers

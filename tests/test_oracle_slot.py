@@ -221,23 +221,10 @@ def _absent_leader_return(lt: int) -> dict:
     return sim.step(acts)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="simulator: an absent leader (D15 followers_only) with leader_stay whose ER = 1 is "
-    "refused is then also refused for LT 0-3 (its mask is 'stay' only), so one agent counts "
-    "twice in `refused` (docs/model.md: one per agent); the flat face's return actions "
-    "(LT decoded as 0) always count 2",
-)
 def test_absent_leader_refused_once_per_agent() -> None:
     assert _absent_leader_return(lt=0)["refused"][0] == 1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="simulator: executed_er stays true when an absent leader's masked ER = 1 is refused "
-    "(executed_er is false only for a forced return overriding 'stay'), so a learner would "
-    "learn a refused choice",
-)
 def test_refused_absent_return_is_not_executed() -> None:
     rec = _absent_leader_return(lt=4)
     assert rec["refused"][0] == 1

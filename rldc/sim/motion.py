@@ -39,6 +39,8 @@ def update_masks(sim: Simulator) -> None:
     if sim._absent_L:  # absent leaders are stuck: they stay, whatever LT says (D4)
         sim._nbr[:, :M] = -1
     sim._raw, mask = move_mask(sim, free, sim._nbr)  # (B, A, W)
+    if sim._absent_L and sim._stay:  # absent leaders stay whatever LT says: nothing is refused
+        mask[:, :M] = True  # (without stay they are stuck, which gives the same all-true mask)
     lt, ft = mask[:, :M], mask[:, M:]
     if sim._stay:  # publish each decision's own width (4 or 5), C-contiguous
         lt = lt[..., : sim._action_n["lt"]].copy()
@@ -150,6 +152,7 @@ def resolve(
     # ER: return decisions (forced returns override a "stay").
     er = a_er.astype(bool)
     if sim._absent_L:  # ER = 1 is masked (D15): refused, the absent leader stays absent
+        er_chosen = er
         er_refused = er.sum(axis=1)
         er = np.zeros_like(er)
     forced = sim._forced > er  # forced and chose to stay: the refused ER actions
@@ -226,6 +229,8 @@ def resolve(
         "executed_dc": (a_dc == leader_of) | switch,  # stayed, or switched as chosen
         "executed_ft": move[:, M:].copy(),  # moved as chosen inside the swarm
     }
+    if sim._absent_L:  # a refused return took no effect either
+        executed["executed_er"] = ~er_chosen
     if sim._stay:  # D17: a chosen "stay" is executed unless returning / switching
         stayed = a_mv == 4
         if sc.leader_stay:

@@ -209,7 +209,10 @@ def oracle_masks(sc: Scenario, st: SlotState) -> Masks:
             t = _add(st.leader_cell[m], d)
             raw.append(not g.absent and _inside(t, g.side_L) and t not in leader_occupied)
         raw_lt.append(raw + ([False] if sc.leader_stay else []))
-        lt.append(publish(raw, sc.leader_stay))
+        # An absent leader (D15) stays whatever LT says: every choice is allowed.
+        lt.append(
+            [True] * (5 if sc.leader_stay else 4) if g.absent else publish(raw, sc.leader_stay)
+        )
     raw_ft, ft = [], []
     for n in range(N):
         raw = []
@@ -447,7 +450,10 @@ def oracle_slot(
 
     # --- which chosen actions took effect (docs/model.md, the slot record).
     executed = {
-        "executed_er": [not f for f in forced_stay],
+        # false for a forced return over "stay", and for an absent leader's refused return
+        "executed_er": [
+            not f and not (g.absent and act["er"][m] == 1) for m, f in enumerate(forced_stay)
+        ],  # fmt: skip
         "executed_ap": list(eps),
         "executed_lt": [
             moved_L[m] or (sc.leader_stay and act["lt"][m] == STAY and not eps[m]) for m in range(M)
