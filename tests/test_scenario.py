@@ -1,4 +1,4 @@
-"""Tests for rldc.scenario.Scenario: defaults, derived geometry and every validation rule.
+"""Tests for rldc.model.scenario.Scenario: defaults, derived geometry and every validation rule.
 
 Each refusal must be a ValueError whose message names the parameter and its value.
 """

@@ -1,4 +1,4 @@
-"""Tests for rldc.envs.simulator.Simulator: hand-computed slots, rules, batching, determinism.
+"""Tests for rldc.sim.simulator.Simulator: hand-computed slots, rules, batching, determinism.
 
 The hand-computed slots use one or two leaders on a 3 x 3 lattice of large grids (W = 900 m,
 l = 300 m, q = 100 m), devices placed with ``set_devices``, requests given with ``requests=`` and

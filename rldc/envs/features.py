@@ -7,7 +7,7 @@ six decisions, and grows linearly in M for DC (whose action space is M: one bloc
 features, aligned with the action index). Every feature and its size is listed in docs/deep.md;
 :meth:`FeatureEncoder.layout` returns the same list (block name, size) per decision.
 
-Inputs: only the observation dict of :meth:`rldc.envs.simulator.Simulator.observe` plus the
+Inputs: only the observation dict of :meth:`rldc.sim.simulator.Simulator.observe` plus the
 scenario's static constants (geometry, battery, propulsion power of a move). No hidden
 simulator state (popularity ranking, this slot's request types) is read.
 

@@ -7,7 +7,7 @@ Options (each checked at construction; a bad value fails with one line naming th
   ``printed``   the paper's per-learner states (section III) as integers, as before: every leader
                 sees the same global state (layout in ``rldc/envs/spaces.py``).
   ``features``  float32, normalised, egocentric, per agent: the feature vectors rldc's DQN reads
-                (``rldc.learners.features.FeatureEncoder``, listed in docs/deep.md), with the
+                (``rldc.envs.features.FeatureEncoder``, listed in docs/deep.md), with the
                 agent's identity (index / (n - 1)), its position, energy, held applications and
                 the device and request maps around it. Leaders get the ER/AP/LT vector, followers
                 the DC vector (the FT/TD vector plus one block of M per-leader features). Entries
@@ -32,7 +32,7 @@ Options (each checked at construction; a bad value fails with one line naming th
   ``raise``     a masked action raises ``InvalidActionError`` naming the agent, the environment
                 and the decision values, before anything is stepped.
 ``rewards``
-  the group of per-decision rewards read in ``decisions`` mode, one of ``rldc.rewards.GROUPS``:
+  the group of per-decision rewards read in ``decisions`` mode, one of ``rldc.model.rewards.GROUPS``:
   ``paper`` (eq. 18-22 and r^DC as printed: AP cumulative over the episode, TD over the
   follower's own swarm), ``aligned`` and ``team`` (beyond the paper, docs/deep.md). Units above
   are those of ``paper``; ``aligned``/``team`` rewards are efficiencies (bit/J) except r^AP.
@@ -58,7 +58,7 @@ REWARD_MODES = ("team", "decisions")
 ACTION_LAYOUTS = ("flat", "factored")
 INVALID_MODES = ("refuse", "raise")
 
-#: rewards group -> per-decision reward modes: the groups of ``rldc.rewards.GROUPS`` (the one
+#: rewards group -> per-decision reward modes: the groups of ``rldc.model.rewards.GROUPS`` (the one
 #: place a group is looked up; a group added there is a face option here).
 REWARD_GROUPS: dict[str, dict[str, str]] = R.GROUPS
 

@@ -214,7 +214,7 @@ def complete(cfg: Any) -> dict[str, Any]:
         user = OmegaConf.to_container(OmegaConf.create(dict(cfg)), resolve=True)
     else:
         raise ConfigError(
-            f"config must be a mapping or rldc.config.Config, got {type(cfg).__name__}"
+            f"config must be a mapping or rldc.run.config.Config, got {type(cfg).__name__}"
         )
     user = {k: v for k, v in user.items() if k != "hydra"}
     learner = user.get("learner")
