@@ -48,12 +48,25 @@ SLOTS = 60
 
 
 def _imports():
+    # An editable install's import hook would fill modules missing from an old tree with this
+    # tree's: drop it, so that each worker imports only the tree on its PYTHONPATH.
+    sys.meta_path[:] = [
+        f
+        for f in sys.meta_path
+        if "editable" not in getattr(f, "__name__", type(f).__name__).lower()
+    ]
+    for name in [m for m in sys.modules if m == "rldc" or m.startswith("rldc.")]:
+        del sys.modules[name]
     try:  # this layout
         from rldc.model.scenario import Scenario
         from rldc.sim.simulator import Simulator
     except ImportError:  # before the model/sim split
         from rldc.envs.simulator import Simulator
         from rldc.scenario import Scenario
+    tree = Path(os.environ["PYTHONPATH"].split(os.pathsep)[0]).resolve()
+    where = Path(sys.modules[Simulator.__module__].__file__).resolve()
+    if tree not in where.parents:
+        raise SystemExit(f"worker imported {where}, outside the tree {tree}")
     return Scenario, Simulator
 
 
