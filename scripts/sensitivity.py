@@ -558,6 +558,11 @@ def deep_section(runs: Sequence[Run]) -> list[str]:
            "with Student-t 95% intervals; a claim's ratio is paired by training seed (mean of "
            "the per-seed ratios, interval over seeds).", "",
            "| regime | system | seeds | E^effi (bit/J) |", "|---|---|---|---|"]  # fmt: skip
+    walls = [float(r.summary.get("wall_s", 0.0)) for r in runs]
+    revs = sorted({str(r.summary.get("git_revision", "unknown"))[:7] for r in runs})
+    out.insert(-3, "")
+    out.insert(-3, f"{len(runs)} runs, {min(walls):.0f}-{max(walls):.0f} s of training wall "
+                   f"time each (sum {sum(walls):,.0f} s), code revision(s): {', '.join(revs)}.")  # fmt: skip
     regimes = sorted({k[0] for k in by})
     for reg in regimes:
         for s in DEEP_SYSTEMS:
