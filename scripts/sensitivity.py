@@ -561,8 +561,9 @@ def deep_section(runs: Sequence[Run]) -> list[str]:
     walls = [float(r.summary.get("wall_s", 0.0)) for r in runs]
     revs = sorted({str(r.summary.get("git_revision", "unknown"))[:7] for r in runs})
     out.insert(-3, "")
-    out.insert(-3, f"{len(runs)} runs, {min(walls):.0f}-{max(walls):.0f} s of training wall "
-                   f"time each (sum {sum(walls):,.0f} s), code revision(s): {', '.join(revs)}.")  # fmt: skip
+    span = f"{min(walls):.0f}-{max(walls):.0f} s"
+    out.insert(-3, f"{len(runs)} runs, {span} of training wall time each (sum "
+                   f"{sum(walls):,.0f} s), code revision(s): {', '.join(revs)}.")  # fmt: skip
     regimes = sorted({k[0] for k in by})
     for reg in regimes:
         for s in DEEP_SYSTEMS:

@@ -32,7 +32,8 @@ Options (each checked at construction; a bad value fails with one line naming th
   ``raise``     a masked action raises ``InvalidActionError`` naming the agent, the environment
                 and the decision values, before anything is stepped.
 ``rewards``
-  the group of per-decision rewards read in ``decisions`` mode, one of ``rldc.model.rewards.GROUPS``:
+  the group of per-decision rewards read in ``decisions`` mode, one of
+  ``rldc.model.rewards.GROUPS``:
   ``paper`` (eq. 18-22 and r^DC as printed: AP cumulative over the episode, TD over the
   follower's own swarm), ``aligned`` and ``team`` (beyond the paper, docs/deep.md). Units above
   are those of ``paper``; ``aligned``/``team`` rewards are efficiencies (bit/J) except r^AP.
