@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torchrl.envs.utils import step_mdp
 
+from rldc.algos.rules import random_valid
 from rldc.envs import spaces
 from rldc.envs.torchrl import RLDCTorchEnv
 from rldc.model.scenario import Scenario
@@ -38,15 +39,13 @@ Bench = Callable[[], tuple[float, float]]  # one episode -> (step s/step, random
 
 
 def _flat_random(obs: dict[str, np.ndarray], P: int, rng: np.random.Generator) -> dict:
-    """Uniform valid flat actions (Gumbel-max over the masks), decoded for the simulator."""
+    """Uniform valid flat actions (``rules.random_valid`` on the flat masks), decoded."""
     out = {}
     for mask, decode in (
         (spaces.leader_mask(obs), lambda a: spaces.decode_leader(a, P)),
         (spaces.follower_mask(obs), spaces.decode_follower),
     ):
-        g = rng.random(mask.shape)
-        g[~mask] = -1.0
-        out.update(decode(g.argmax(-1)))
+        out.update(decode(random_valid(mask, rng)))
     return out
 
 

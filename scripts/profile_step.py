@@ -25,8 +25,9 @@ from types import ModuleType
 
 import numpy as np
 
-from rldc.envs import simulator as current
+from rldc.algos.rules import random_valid
 from rldc.model.scenario import Scenario
+from rldc.sim import simulator as current
 
 CONFIGS = {
     "paper1": ({}, 1),
@@ -43,14 +44,11 @@ def load_module(path: str) -> ModuleType:
 
 
 def random_actions(sim, obs: dict, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Uniform valid actions (Gumbel-max over each mask); ER = stay, AP uniform."""
+    """Uniform valid actions (``rules.random_valid``); ER = stay, AP uniform."""
     out = {"er": np.zeros((sim.B, sim.M), dtype=np.int64)}
     out["ap"] = rng.integers(0, len(sim.placements), size=(sim.B, sim.M))
     for key in ("lt", "dc", "ft", "td"):
-        mask = obs[f"mask_{key}"]
-        g = rng.random(mask.shape)
-        g[~mask] = -1.0
-        out[key] = g.argmax(-1)
+        out[key] = random_valid(obs[f"mask_{key}"], rng)
     return out
 
 

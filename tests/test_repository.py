@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 import tomllib
 
+import pytest
 import yaml
 
 from .conftest import REPO
@@ -120,3 +121,18 @@ def test_every_function_docs_model_equations_table_names_exists() -> None:
         row = next(r for r in rows if r.startswith((f"| {eq} ", f"| — | {eq} ")))
         assert "`physics." in row, f"equation {eq} names no physics function"
     assert named >= 30
+
+
+_SCRIPTS = sorted(p.name for p in (REPO / "scripts").glob("*.py"))
+
+
+@pytest.mark.parametrize("script", _SCRIPTS)
+def test_every_script_imports_and_prints_its_help(script: str) -> None:
+    """A module moved or renamed breaks the scripts that import it (none of them is imported by
+    the package): each must at least start."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / script), "--help"], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
