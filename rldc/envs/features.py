@@ -85,11 +85,9 @@ class FeatureEncoder:
         self.e_small = max(sc.K * sc.q**2 / sc.W**2, 1e-9)  # expected devices per small cell
         self.p_req = sc.p_request if sc.p_request > 0 else 1.0
         self.far = math.hypot(sc.W / 2.0, sc.W)
-        self.depot = np.asarray(sc.depot, dtype=np.float64)
         self.n_levels = sc.energy_levels  # >= 1: validation keeps E_unit <= E_max
-        self.E_slot_max = float(sim.E_slot_max)
-        self.P_fly = float(sim.P_fly)
-        self.ret_factor = 2.0 if sc.return_round_trip else 1.0
+        # Per leader cell: depot distance and forced-return threshold (the simulator's tables).
+        self.dret_tab, self.need_tab = sim.tab.dret, sim.tab.need
         # Followers' "own region": the swarm's L x L cells (the whole region in no_swarm mode).
         self.cells_swarm = self.Ls * self.Ls
         d = np.arange(-view, view + 1)
@@ -404,9 +402,8 @@ class FeatureEncoder:
         B = lc.shape[0]
         omega_L, energy = obs["omega_L"], obs["energy"]
         fine, valid, _ = self._view(dev_l, req_l, occ_l, lc, S, self.per)
-        d_depot = np.hypot(l_xy[..., 0] - self.depot[0], l_xy[..., 1] - self.depot[1])
-        move = sc.q if self.no_swarm else sc.l
-        need = self.E_slot_max + self.ret_factor * self.P_fly * (d_depot + move) / sc.v
+        key = lc[..., 0] * S + lc[..., 1]  # the leader's cell on its lattice
+        d_depot, need = self.dret_tab[key], self.need_tab[key]
         held = omega_L.astype(np.float64)
         others = held.sum(axis=1, keepdims=True) - held
         only_me = (omega_L & (others == 0)).sum(axis=2) / C
