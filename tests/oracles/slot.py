@@ -278,6 +278,24 @@ def masked_choices(
     return lead, fol
 
 
+def _move_leaders(st: SlotState, act: dict, mk: Masks, eps: list[bool], taken: set,
+                  new_L: list, moved_L: list[bool]) -> int:  # fmt: skip
+    """Leaders in index order move onto the cell they chose unless returning, staying, masked or
+    the cell is already in ``taken`` (updated; conflicts returned)."""
+    conflicts = 0
+    for m in range(len(st.leader_cell)):
+        d = act["lt"][m]
+        if eps[m] or d == STAY or not mk.raw_lt[m][d]:
+            continue
+        t = _add(st.leader_cell[m], d)
+        if t in taken:
+            conflicts += 1
+        else:
+            taken.add(t)
+            new_L[m], moved_L[m] = t, True
+    return conflicts
+
+
 def oracle_slot(
     sc: Scenario, st: SlotState, act: dict[str, list[int]], requests: list[int]
 ) -> dict[str, Any]:
@@ -317,16 +335,7 @@ def oracle_slot(
         # D10: every UAV moves one small cell; contested cells go to the lowest index
         # (leaders 0..M-1 first). A follower's masked DC / TD does not stop its FT move.
         taken: set[tuple[int, int]] = set()
-        for m in range(M):
-            d = act["lt"][m]
-            if eps[m] or d == STAY or not mk.raw_lt[m][d]:
-                continue
-            t = _add(st.leader_cell[m], d)
-            if t in taken:
-                conflicts += 1
-            else:
-                taken.add(t)
-                new_L[m], moved_L[m] = t, True
+        conflicts += _move_leaders(st, act, mk, eps, taken, new_L, moved_L)
         for n in range(N):
             d = act["ft"][n]
             if d == STAY or not mk.raw_ft[n][d]:
@@ -339,17 +348,7 @@ def oracle_slot(
                 new_off[n], moved_F[n] = t, True
     else:
         # D3 phase 1: leader moves (masks admit only grids free at the start of the slot).
-        taken_L: set[tuple[int, int]] = set()
-        for m in range(M):
-            d = act["lt"][m]
-            if eps[m] or d == STAY or not mk.raw_lt[m][d]:
-                continue
-            t = _add(st.leader_cell[m], d)
-            if t in taken_L:
-                conflicts += 1
-            else:
-                taken_L.add(t)
-                new_L[m], moved_L[m] = t, True
+        conflicts += _move_leaders(st, act, mk, eps, set(), new_L, moved_L)
         # Phase 2: DC arrivals keep their offset; lowest index wins a contested cell.
         arrivals: dict[tuple[int, tuple[int, int]], int] = {}
         for n in range(N):
