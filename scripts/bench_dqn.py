@@ -23,12 +23,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rldc.learners.dqn import DQNConfig, DQNHead  # noqa: E402
-from tests.oracles.dqn_reference import torchrl_reference_loss  # noqa: E402
+from tests.oracles.dqn_reference import torchrl_batch, torchrl_reference_loss  # noqa: E402
 
 
 def _timer(fn: Callable[[], object], iters: int, device: torch.device) -> Callable[[], float]:
@@ -111,22 +110,7 @@ def main() -> None:
         warnings.simplefilter("ignore")
         soft = SoftUpdate(loss_mod, tau=head.cfg.target_tau)
     opt = torch.optim.Adam(loss_mod.parameters(), lr=head.cfg.lr)
-    term = ((batch["discount"] == 0) | ~batch["next_mask"].any(1)).unsqueeze(1)
-    td = TensorDict(
-        {
-            "obs": batch["obs"],
-            "action": batch["action"],
-            "action_mask": torch.ones_like(batch["next_mask"]),
-            "next": {
-                "obs": batch["next_obs"],
-                "action_mask": batch["next_mask"],
-                "reward": batch["reward"].unsqueeze(1),
-                "done": term,
-                "terminated": term,
-            },
-        },
-        batch_size=[B],
-    )
+    td = torchrl_batch(batch)
 
     def trl_step() -> None:
         with warnings.catch_warnings():

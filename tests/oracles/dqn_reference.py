@@ -25,7 +25,6 @@ def torchrl_reference_loss(head: DQNHead) -> Any:
     terminated. Only one-slot transitions (discount gamma or 0) are expressible. Used by
     ``scripts/bench_dqn.py`` and the tests, not by the head.
     """
-    from tensordict import TensorDict
     from tensordict.nn import TensorDictModule
     from torchrl.modules import QValueActor
     from torchrl.objectives import DQNLoss, ValueEstimators
@@ -53,29 +52,37 @@ def torchrl_reference_loss(head: DQNHead) -> Any:
     scale = head.reward_scale
 
     def loss_fn(b: dict[str, torch.Tensor]) -> torch.Tensor:
-        n = b["obs"].shape[0]
-        term = ((b["discount"] == 0) | ~b["next_mask"].any(1)).unsqueeze(1)
-        td = TensorDict(
-            {
-                "obs": b["obs"],
-                "action": b["action"],
-                "action_mask": torch.ones_like(b["next_mask"]),
-                "next": {
-                    "obs": b["next_obs"],
-                    "action_mask": b["next_mask"],
-                    "reward": (b["reward"] * scale).unsqueeze(1),
-                    "done": term,
-                    "terminated": term,
-                },
-            },
-            batch_size=[n],
-        )
+        td = torchrl_batch(b, scale)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             return loss(td)["loss"]
 
     loss_fn.module = loss  # type: ignore[attr-defined]
     return loss_fn
+
+
+def torchrl_batch(b: dict[str, torch.Tensor], reward_scale: float = 1.0) -> Any:
+    """A head's replay batch as the TensorDict a torchrl DQNLoss reads: rewards times
+    ``reward_scale``; done where the discount is 0 or no next action is valid."""
+    from tensordict import TensorDict
+
+    n = b["obs"].shape[0]
+    term = ((b["discount"] == 0) | ~b["next_mask"].any(1)).unsqueeze(1)
+    return TensorDict(
+        {
+            "obs": b["obs"],
+            "action": b["action"],
+            "action_mask": torch.ones_like(b["next_mask"]),
+            "next": {
+                "obs": b["next_obs"],
+                "action_mask": b["next_mask"],
+                "reward": (b["reward"] * reward_scale).unsqueeze(1),
+                "done": term,
+                "terminated": term,
+            },
+        },
+        batch_size=[n],
+    )
 
 
 def _copy_target(loss: Any, head: DQNHead) -> None:
