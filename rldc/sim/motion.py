@@ -39,8 +39,6 @@ def update_masks(sim: Simulator) -> None:
     if sim._absent_L:  # absent leaders are stuck: they stay, whatever LT says (D4)
         sim._nbr[:, :M] = -1
     sim._raw, mask = move_mask(sim, free, sim._nbr)  # (B, A, W)
-    if sim._absent_L and sim._stay:  # absent leaders stay whatever LT says: nothing is refused
-        mask[:, :M] = True  # (without stay they are stuck, which gives the same all-true mask)
     lt, ft = mask[:, :M], mask[:, M:]
     if sim._stay:  # publish each decision's own width (4 or 5), C-contiguous
         lt = lt[..., : sim._action_n["lt"]].copy()

@@ -137,7 +137,10 @@ class Simulator:
             tab.nb_all = np.concatenate(
                 [tab.nb_all, np.full((len(tab.nb_all), 1), -1, dtype=np.int64)], axis=1
             )
-            stay_rows = np.array([sc.leader_stay] * M + [sc.follower_stay] * N)
+            # Absent leaders (D15) are stuck with no stay of their own: every LT is allowed and
+            # none moves, so none is refused.
+            leader_stays = sc.leader_stay and not self._absent_L
+            stay_rows = np.array([leader_stays] * M + [sc.follower_stay] * N)
             self._stay_col = np.zeros((1, M + N, 5), dtype=bool)
             self._stay_col[0, :, 4] = stay_rows  # stay is always allowed to those who have it
             self._nostay = ~stay_rows[None, :, None]  # stuck without stay: all-true mask (D4)
