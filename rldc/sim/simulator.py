@@ -99,8 +99,6 @@ class Simulator:
         self.Gc = sc.Gc  # small cells per region side
         self.o = sc.lattice_origin  # where the lattice starts on both axes (m), D16
         self.tab = build_tables(sc, batch_size)  # raises when E_max cannot bring leaders home
-        self.P_fly, self.P_hover = self.tab.p_fly, self.tab.p_hover
-        self.E_slot_max = self.tab.E_slot_max
         self.placements = placement_table(sc.C, sc.S_L)
         ranks = np.arange(1, sc.C + 1, dtype=np.float64)
         pop = ranks**-sc.zipf_s
