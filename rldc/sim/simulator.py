@@ -131,10 +131,7 @@ class Simulator:
         self._iN = np.arange(N)[None]
         self._n_srv = M + N if sc.flat else N  # server rows (leaders serve only if every_uav)
         self._cellmap0 = np.full(B * (self.Gc**2 + 1), -1, dtype=np.int64)  # server per cell
-        if self._stay:  # move 4 = stay: no neighbour (the sentinel), so it never "moves"
-            tab.nb_all = np.concatenate(
-                [tab.nb_all, np.full((len(tab.nb_all), 1), -1, dtype=np.int64)], axis=1
-            )
+        if self._stay:  # move 4 = stay (its neighbour column in tab.nb_all is the sentinel)
             # Absent leaders (D15) are stuck with no stay of their own: every LT is allowed and
             # none moves, so none is refused.
             leader_stays = sc.leader_stay and not self._absent_L

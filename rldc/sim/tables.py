@@ -144,6 +144,8 @@ def build_tables(sc: Scenario, B: int) -> SimpleNamespace:
         t.rmn = physics.shannon_rate(
             sc.B, physics.sinr(sc.p_F * physics.db_to_gain(pl), 0.0, sc.noise_w)
         )
+    if sc.leader_stay or sc.follower_stay:  # move 4 = stay: no neighbour, so it never "moves"
+        t.nb_all = np.concatenate([t.nb_all, np.full((len(t.nb_all), 1), -1, np.int64)], axis=1)
     # Physical follower motion (eq. 8): the flight distance, hover time and E^pro_F depend only on
     # the step (dx, dy) between the old and the new small cell. A cell's "wide" index
     # x * W2 + y, W2 = 2 Gc - 1, makes new - old + (Gc - 1)(W2 + 1) the step's table index.
