@@ -549,6 +549,9 @@ def deep_section(runs: Sequence[Run]) -> list[str]:
                    f"({r.flat.get('train.batch_envs')} envs x {r.flat.get('train.episodes')} "
                    f"episodes x {r.flat.get('train.slots')} slots), "
                    f"{r.flat.get('eval.episodes')} evaluation episodes")  # fmt: skip
+    walls = [float(r.summary.get("wall_s", 0.0)) for r in runs]
+    revs = sorted({str(r.summary.get("git_revision", "unknown"))[:7] for r in runs})
+    span = f"{min(walls):.0f}-{max(walls):.0f} s"
     out = ["", "## Deep RLDC arm: learners on every side", "",
            "`rldc-train -m experiment=sensitivity_deep` (the best deep RLDC configuration of "
            "docs/deep.md at a quick budget: " + "; ".join(sorted(budget)) + "). Under the default "
@@ -557,13 +560,9 @@ def deep_section(runs: Sequence[Run]) -> list[str]:
            "learns the rest, `algo=no_swarm` learns without swarms. Means over training seeds "
            "with Student-t 95% intervals; a claim's ratio is paired by training seed (mean of "
            "the per-seed ratios, interval over seeds).", "",
+           f"{len(runs)} runs, {span} of training wall time each (sum {sum(walls):,.0f} s), "
+           f"code revision(s): {', '.join(revs)}.", "",
            "| regime | system | seeds | E^effi (bit/J) |", "|---|---|---|---|"]  # fmt: skip
-    walls = [float(r.summary.get("wall_s", 0.0)) for r in runs]
-    revs = sorted({str(r.summary.get("git_revision", "unknown"))[:7] for r in runs})
-    out.insert(-3, "")
-    span = f"{min(walls):.0f}-{max(walls):.0f} s"
-    out.insert(-3, f"{len(runs)} runs, {span} of training wall time each (sum "
-                   f"{sum(walls):,.0f} s), code revision(s): {', '.join(revs)}.")  # fmt: skip
     regimes = sorted({k[0] for k in by})
     for reg in regimes:
         for s in DEEP_SYSTEMS:
