@@ -9,13 +9,14 @@ this one class, not new loops.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rldc.algos.rules import RULES
+from rldc.algos.rules import RULES, random_valid
 from rldc.algos.states import printed_states
 from rldc.model import rewards as R
 from rldc.model.decisions import (
@@ -87,6 +88,7 @@ class Coordinator:
         rewards: Mapping[str, str] | str = "paper",
         state_fn: StateFn = printed_states,
         guide: Mapping[str, str] | None = None,
+        anchor: float = 0.0,
     ) -> None:
         unknown = sorted(set(sources) - set(DECISIONS))
         if unknown:
@@ -127,6 +129,17 @@ class Coordinator:
         for d, rule in self.guide.items():
             if rule not in RULES[d]:
                 raise ValueError(f"guide.{d}={rule!r}: must be one of {sorted(RULES[d])}")
+        if not (isinstance(anchor, int | float) and math.isfinite(anchor) and anchor >= 0.0):
+            raise ValueError(f"learner.anchor={anchor!r}: must be a finite number >= 0 (0: off)")
+        # Anchored acting (residual over the guide rule): keep the rule's action unless the
+        # learned Q of the best valid action beats the rule's by more than ``anchor``.
+        self.anchor = float(anchor)
+        if self.anchor > 0.0:
+            for d in self.learners:
+                if d not in self.guide:
+                    raise ValueError(f"learner.anchor needs a guide rule for decision {d!r}")
+                if not callable(getattr(self.learners[d], "q_values", None)):
+                    raise ValueError(f"learner.anchor: the {d} learner has no q_values")
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
         self._pending_f: dict[str, tuple] = {}  # follower transitions awaiting their next state
         self._cache: tuple[dict, dict] | None = None
@@ -201,9 +214,19 @@ class Coordinator:
     def _choose(self, d: str, states: dict, obs: dict, epsilon: float) -> NDArray[np.int64]:
         if self.sources[d] != "learn":
             return RULES[d][self.sources[d]](self.sim, obs, self.rng)
-        a = self.learners[d].act(states[d], obs[f"mask_{d}"], epsilon)
-        if self._guide_p > 0.0 and d in self.guide:
+        mask = obs[f"mask_{d}"]
+        if self.anchor > 0.0:
             rule = RULES[d][self.guide[d]](self.sim, obs, self.rng)
+            q = self.learners[d].q_values(states[d], mask)
+            a = anchored_choice(q, rule, self.anchor)
+            if epsilon > 0.0:
+                explore = self.rng.random(a.shape) < epsilon
+                a = np.where(explore, random_valid(mask, self.rng), a)
+        else:
+            a = self.learners[d].act(states[d], mask, epsilon)
+            if self._guide_p > 0.0 and d in self.guide:
+                rule = RULES[d][self.guide[d]](self.sim, obs, self.rng)
+        if self._guide_p > 0.0 and d in self.guide:
             a = np.where(self.rng.random(a.shape) < self._guide_p, rule, a)
         return a
 
@@ -335,6 +358,18 @@ class Coordinator:
             lr.load_state_dict(d["learners"][name])
         self.ap.load_state_dict(d["ap"])
         self._pending = d["pending"]
+
+
+def anchored_choice(
+    q: NDArray, rule: NDArray[np.int64], margin: float
+) -> NDArray[np.int64]:
+    """Residual acting over a rule: per agent, the rule's action unless the best valid action's
+    Q exceeds the rule action's Q by more than ``margin`` (then the best one). ``q`` is
+    (..., A) with ``-inf`` at masked actions; ``rule`` (...) holds valid actions."""
+    q_rule = np.take_along_axis(q, rule[..., None], axis=-1)[..., 0]
+    best = np.argmax(q, axis=-1)
+    gap = np.take_along_axis(q, best[..., None], axis=-1)[..., 0] - q_rule
+    return np.where(gap > margin, best, rule).astype(np.int64)
 
 
 def _of(decision: str, metrics: dict[str, float] | None) -> dict[tuple[str, str], float]:

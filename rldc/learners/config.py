@@ -67,6 +67,7 @@ class LearnerConfig:
     epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
     epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
     guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
+    anchor: float = 0.0  # residual acting: keep the guide rule's action unless a Q beats it by > this
 
     def __post_init__(self) -> None:
         self.validate()
@@ -80,6 +81,8 @@ class LearnerConfig:
         for key in ("epsilon", "epsilon_start"):
             _real(key, getattr(self, key), lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
         _real("guide", self.guide, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
+        _real("anchor", self.anchor, lambda v: v >= 0.0,
+              ">= 0 (a margin in the learner's Q units; 0: off)")  # fmt: skip
         _real("epsilon_decay", self.epsilon_decay, lambda v: 0.0 <= v <= 1.0,
               "a fraction of the budget in [0, 1]")  # fmt: skip
 

@@ -362,6 +362,12 @@ class TabularLearner:
             cache.pop(0)
         return keys
 
+    def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Q (B, n_agents, n_actions) of every agent's table in its state (unseen states read
+        as 0), ``-inf`` at masked actions; reads nothing into the decided/unseen counts."""
+        q = np.stack([self.q.q_values(k) for k in self._keys(state)]).astype(float)
+        return np.where(mask, q, -np.inf)
+
     def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
         keys = self._keys(state)
         tables = self.q._tables

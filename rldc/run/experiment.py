@@ -218,7 +218,8 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
     factory = make_learner_factory(c, rngs["learners"], device)
     rewards = {d: c["rewards"][d] for d in DECISIONS}
     coord = Coordinator(
-        sim, sources, factory, rng=rngs["rules"], rewards=rewards, state_fn=factory.state_fn
+        sim, sources, factory, rng=rngs["rules"], rewards=rewards, state_fn=factory.state_fn,
+        anchor=float(c["learner"].get("anchor", 0.0)),
     )
     return sim, coord, rngs
 
