@@ -280,3 +280,20 @@ def test_rldc_eval_reads_a_saved_policy(make_cfg, tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "rldc.cli.evaluate", f"run={tmp_path / 'nope'}"],
                        capture_output=True, text=True, cwd=REPO)  # fmt: skip
     assert r.returncode == 2 and "no checkpoint" in r.stderr
+
+
+def test_rldc_eval_anchor_acts_as_the_heuristic_at_a_huge_margin(make_cfg, tmp_path: Path) -> None:
+    """``anchor`` at evaluation: a margin no Q gap passes gives the greedy heuristic's episodes
+    (the same rules streams); the default keeps the run's own margin (0: the learned policy)."""
+    train(make_cfg("learner=dqn", "learner.hidden=[8]", "learner.warmup=8",
+                   "learner.batch_size=8", "train.episodes=2"), tmp_path)  # fmt: skip
+    greedy = train(make_cfg("algo=greedy"), tmp_path / "greedy")
+    res = evaluate_run(tmp_path, episodes=2, anchor=1e12)
+    assert res["eval_ee"] == pytest.approx(greedy["eval_ee"], rel=1e-12)
+    assert res["anchor"] == 1e12 and Path(res["path"]).name == "eval_anchor-1e+12+episodes-2.json"
+    own = evaluate_run(tmp_path, episodes=2)
+    assert own["anchor"] == 0.0 and own["eval_ee"] != pytest.approx(greedy["eval_ee"])
+    r = subprocess.run([sys.executable, "-m", "rldc.cli.evaluate", f"run={tmp_path}", "anchor=-1"],
+                       capture_output=True, text=True, cwd=REPO)  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr.strip() == "rldc-eval: anchor='-1': must be a finite number >= 0 (0: off)"

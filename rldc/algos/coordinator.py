@@ -145,6 +145,7 @@ class Coordinator:
         self._cache: tuple[dict, dict] | None = None
         self._t = 0  # slot of the episode
         self._guide_p = 0.0
+        self._deviate: dict[str, float] = {}  # anchored acting: share of agents off the rule
 
     def on(self, sim: Simulator) -> Coordinator:
         """The same policy (shared learners and rules RNG) acting on another simulator of the
@@ -155,6 +156,7 @@ class Coordinator:
         other._pending = None
         other._pending_f = {}
         other._cache = None
+        other._deviate = {}
         return other
 
     # ------------------------------------------------------------------ episode
@@ -219,6 +221,7 @@ class Coordinator:
             rule = RULES[d][self.guide[d]](self.sim, obs, self.rng)
             q = self.learners[d].q_values(states[d], mask)
             a = anchored_choice(q, rule, self.anchor)
+            self._deviate[d] = float((a != rule).mean())
             if epsilon > 0.0:
                 explore = self.rng.random(a.shape) < epsilon
                 a = np.where(explore, random_valid(mask, self.rng), a)
@@ -261,6 +264,8 @@ class Coordinator:
             if active[d].any():
                 metrics["reward", d] = float(rew[d][active[d]].mean())
             metrics["executed", d] = float(record[f"executed_{d}"].mean())
+            if d in self._deviate:
+                metrics["deviate", d] = self._deviate[d]
         self._t += 1
         if not self.learners:
             return metrics

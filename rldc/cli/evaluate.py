@@ -4,6 +4,7 @@ of a saved policy, on the run's scenario or another one, on the evaluation seeds
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Iterable
 from dataclasses import fields
@@ -22,6 +23,7 @@ EPILOG = """examples:
   rldc-eval run=runs/default/default                       # the run's own eval.episodes
   rldc-eval run=runs/default/default episodes=20 first=100  # 20 other seeds
   rldc-eval run=runs/default/default env.K=1000 env.v=30    # the same policy, another scenario
+  rldc-eval run=runs/default/default anchor=0.3              # residual acting over greedy
 """
 
 
@@ -37,7 +39,9 @@ def _parser() -> argparse.ArgumentParser:
         nargs="*",
         metavar="key=value",
         help="run=<run dir> (required); episodes=N (>= 1, default: the run's eval.episodes); "
-        "first=I (>= 0, default 0); env.<key>=<value> (any scenario parameter but T and no_swarm)",
+        "first=I (>= 0, default 0); anchor=M (>= 0: act anchored on the greedy heuristic with "
+        "margin M, see learner.anchor; default: the run's); env.<key>=<value> (any scenario "
+        "parameter but T and no_swarm)",
     )
     return p
 
@@ -78,6 +82,16 @@ def env_overrides(pairs: Iterable[tuple[str, str]], where: str = "env.") -> dict
     return out
 
 
+def _margin(text: str) -> float:
+    try:
+        m = float(text)
+    except ValueError:
+        m = math.nan
+    if not (math.isfinite(m) and m >= 0.0):
+        raise ConfigError(f"anchor={text!r}: must be a finite number >= 0 (0: off)")
+    return m
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``rldc-eval``; returns the exit status (2 for a bad argument or run)."""
     ns = _parser().parse_args(sys.argv[1:] if argv is None else argv)
@@ -90,20 +104,21 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"argument {a!r}: expected key=value (see rldc-eval --help)")
             if key.startswith("env."):
                 pairs.append((key[4:], value))
-            elif key in ("run", "episodes", "first"):
+            elif key in ("run", "episodes", "first", "anchor"):
                 opts[key] = value
             else:
                 raise ConfigError(
-                    f"unknown argument {key!r}: use run=, episodes=, first= or env.<key>="
+                    f"unknown argument {key!r}: use run=, episodes=, first=, anchor= or env.<key>="
                 )
         if not opts.get("run"):
             raise ConfigError("run=<run dir> is required (see rldc-eval --help)")
         episodes = _number("episodes", opts["episodes"], 1) if "episodes" in opts else None
         first = _number("first", opts["first"], 0) if "first" in opts else 0
+        anchor = _margin(opts["anchor"]) if "anchor" in opts else None
         env = env_overrides(pairs)
         from rldc.run.experiment import evaluate_run
 
-        res = evaluate_run(opts["run"], episodes, first=first, env=env)
+        res = evaluate_run(opts["run"], episodes, first=first, env=env, anchor=anchor)
     except (CheckpointError, ConfigError) as err:
         print(f"rldc-eval: {err}", file=sys.stderr)
         return 2

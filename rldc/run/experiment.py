@@ -611,12 +611,19 @@ def train(cfg: Any, out_dir: str | Path) -> dict[str, Any]:
     return summary
 
 
-def eval_name(episodes: int, first: int = 0, env: Mapping[str, Any] | None = None) -> str:
+def eval_name(
+    episodes: int,
+    first: int = 0,
+    env: Mapping[str, Any] | None = None,
+    anchor: float | None = None,
+) -> str:
     """File name of an evaluation that says what was evaluated (shell- and Hydra-safe):
-    ``eval_episodes-5.json``, ``eval_env.K-1000+env.v-30+episodes-10+first-100.json``."""
+    ``eval_episodes-5.json``, ``eval_env.K-1000+env.v-30+episodes-10+first-100.json``,
+    ``eval_anchor-0.3+episodes-10.json``."""
     from rldc.run.config import safe_name
 
-    parts = [f"env.{k}-{v}" for k, v in sorted((env or {}).items())]
+    parts = [] if anchor is None else [f"anchor-{anchor:g}"]
+    parts += [f"env.{k}-{v}" for k, v in sorted((env or {}).items())]
     parts.append(f"episodes-{episodes}")
     if first:
         parts.append(f"first-{first}")
@@ -666,13 +673,15 @@ def load_run(
     env: Mapping[str, Any] | None = None,
     algo: Mapping[str, str] | None = None,
     device: str | None = None,
+    anchor: float | None = None,
 ) -> LoadedRun:
     """Rebuild a saved run: its config (:func:`run_config`), simulator and coordinator
     (:func:`build`) with the checkpoint's policy loaded (the checkpoint must match the config).
 
     ``env`` overrides scenario parameters (not ``T`` or ``no_swarm``, fixed by the trained run),
     ``algo`` replaces decisions by fixed rules (e.g. ``{"ft": "greedy"}``: the other learners keep
-    their trained state); ``device`` defaults to the run's. Raises CheckpointError (no checkpoint,
+    their trained state); ``device`` defaults to the run's; ``anchor`` replaces the acting margin
+    ``learner.anchor`` (residual acting over the guide rule, 0: off). Raises CheckpointError (no checkpoint,
     no config, or a policy that cannot act on the overridden scenario) or ConfigError."""
     run = Path(run_dir)
     if not (run / CHECKPOINT).exists():
@@ -686,7 +695,10 @@ def load_run(
             raise ConfigError(unknown_key_message(f"env.{key}"))
         if key in ("T", "no_swarm"):
             raise ConfigError(f"env.{key}: fixed by the trained run, cannot be changed here")
-    e = validate(dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}))
+    lr = c["learner"] if anchor is None else {**c["learner"], "anchor": anchor}
+    e = validate(
+        dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}, learner=lr)
+    )
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
     sim, coord, rngs = build(e, resolve_device(c["device"] if device is None else device))
     try:
@@ -706,10 +718,12 @@ def evaluate_run(
     *,
     first: int = 0,
     env: Mapping[str, Any] | None = None,
+    anchor: float | None = None,
 ) -> dict[str, Any]:
     """Greedy evaluation of a saved run's policy on evaluation episodes first .. first+episodes-1
     (default: the run's own ``eval.episodes``, from 0), optionally on another scenario (``env``
-    overrides, e.g. ``{"K": 1000, "v": 30.0}``). Writes ``<run>/eval_<what>.json`` (see
+    overrides, e.g. ``{"K": 1000, "v": 30.0}``) or acting with another ``learner.anchor``
+    margin (``anchor``; residual acting over the guide rule). Writes ``<run>/eval_<what>.json`` (see
     :func:`eval_name`) and returns the result, with its ``path``."""
     run = Path(run_dir)
     if not (run / CHECKPOINT).exists():
@@ -721,9 +735,9 @@ def evaluate_run(
     if not isinstance(first, int) or first < 0:
         raise ConfigError(f"first={first!r}: must be an integer >= 0")
     env = dict(env or {})
-    loaded = load_run(run, env=env)
+    loaded = load_run(run, env=env, anchor=anchor)
     values = evaluate(*loaded.evaluator(), n, loaded.rngs, first=first)
-    path = run / eval_name(n, first, env)
+    path = run / eval_name(n, first, env, anchor)
     result = {
         "eval_ee_mean": float(np.mean(values)),
         "eval_ee_std": float(np.std(values)),
@@ -732,6 +746,7 @@ def evaluate_run(
         "eval_episodes": n,
         "eval_first": first,
         "env_overrides": env,
+        "anchor": loaded.config["learner"].get("anchor", 0.0) if anchor is None else anchor,
         "checkpoint_episode": loaded.state["episode"],
         "path": str(path),
     }

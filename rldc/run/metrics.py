@@ -31,6 +31,7 @@ UNSEEN = "unseen"  # group of the learners' stats() (tabular: share of unseen st
 DECISION_TAGS = {
     "reward": "rewards/{d}",  # mean reward over the decision's active agents
     "executed": "executed/{d}",  # share of agents whose decision took effect
+    "deviate": "anchor/{d}",  # anchored acting: share of agents whose action is not the rule's
     "table_size": "tables/{d}",  # Q-table entries (tabular) or replay transitions (DQN)
     "replay": "replay/{d}",  # transitions in the replay buffer
     "grad_steps": "charts/grad_steps_{d}",  # gradient steps of the update
@@ -47,6 +48,7 @@ LAYOUT = {
         "learners": ["tables/.*", "losses/.*", "q/.*", "grad_norm/.*", "replay/.*"],
         "policy (per slot)": ["record/.*"],
         "executed share": ["executed/.*"],
+        "off the heuristic (anchored acting)": ["anchor/.*"],
         "unseen tabular states": [f"{UNSEEN}/.*", f"{EVAL}{UNSEEN}/.*"],
     }
 }
