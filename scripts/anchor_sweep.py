@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rldc.analysis.stats import mean_ci
 from rldc.algos.coordinator import GUIDE_RULES
+from rldc.analysis.stats import mean_ci
 from rldc.model.decisions import DECISIONS
 from rldc.run.experiment import evaluate, load_run
 
@@ -58,7 +58,9 @@ def main() -> None:
     print("|---|---|")
     for m in args.margins:
         est = mean_ci(evaluate_at(r, m, args.episodes, args.first) for r in runs)
-        name = "inf (the heuristic)" if math.isinf(m) else f"{m:g}" + (" (learned)" if m == 0 else "")
+        name = f"{m:g}" + (" (learned)" if m == 0 else "")
+        if math.isinf(m):
+            name = "inf (the heuristic)"
         print(f"| {name} | {est.fmt()} |", flush=True)
 
 

@@ -10,9 +10,9 @@ the same for every candidate: common random numbers; never the real environment'
 copy then follows the greedy heuristic for ``--horizon`` - 1 more slots, and a candidate is
 scored by the sum of the per-slot E^effi over the horizon (the paper's objective, P1). Every
 agent's best change whose paired gain over the heuristic's own action exceeds twice its standard
-error (over the ``--mc`` common futures) is applied; ER and AP keep their rules. This is one step of policy
-iteration by Monte-Carlo rollouts on top of the heuristic (a model-based planner: it uses the
-simulator as a model, which no learner in rldc does); by the policy-improvement argument it
+error (over the ``--mc`` common futures) is applied; ER and AP keep their rules. This is one step
+of policy iteration by Monte-Carlo rollouts on top of the heuristic (a model-based planner: it
+uses the simulator as a model, which no learner in rldc does); by the policy-improvement argument it
 should score at least the heuristic, up to the Monte-Carlo noise, and how much more is the
 headroom that the decisions leave over the heuristic at this horizon.
 

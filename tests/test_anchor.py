@@ -93,8 +93,10 @@ def test_anchored_decisions_follow_the_q_gap() -> None:
     greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng(7))
     ref, _ = greedy.act(obs, 0.0)
     for margin, expect_rule in ((0.5, False), (2.0, True)):
-        coord = Coordinator(sim, {d: "learn" for d in DECISIONS}, fac,
-                            rng=np.random.default_rng(7), state_fn=fac.state_fn, anchor=margin)  # fmt: skip
+        coord = Coordinator(
+            sim, {d: "learn" for d in DECISIONS}, fac, rng=np.random.default_rng(7),
+            state_fn=fac.state_fn, anchor=margin,
+        )  # fmt: skip
         coord.learners = {d: Fixed() for d in coord.learners}
         actions, _ = coord.act(obs, 0.0)
         for d in ("er", "lt", "ap", "td"):

@@ -365,9 +365,7 @@ class Coordinator:
         self._pending = d["pending"]
 
 
-def anchored_choice(
-    q: NDArray, rule: NDArray[np.int64], margin: float
-) -> NDArray[np.int64]:
+def anchored_choice(q: NDArray, rule: NDArray[np.int64], margin: float) -> NDArray[np.int64]:
     """Residual acting over a rule: per agent, the rule's action unless the best valid action's
     Q exceeds the rule action's Q by more than ``margin`` (then the best one). ``q`` is
     (..., A) with ``-inf`` at masked actions; ``rule`` (...) holds valid actions."""

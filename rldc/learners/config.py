@@ -67,7 +67,7 @@ class LearnerConfig:
     epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
     epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
     guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
-    anchor: float = 0.0  # residual acting: keep the guide rule's action unless a Q beats it by > this
+    anchor: float = 0.0  # residual acting: keep the rule's action unless a Q beats it by > this
 
     def __post_init__(self) -> None:
         self.validate()

@@ -220,7 +220,7 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
     coord = Coordinator(
         sim, sources, factory, rng=rngs["rules"], rewards=rewards, state_fn=factory.state_fn,
         anchor=float(c["learner"].get("anchor", 0.0)),
-    )
+    )  # fmt: skip
     return sim, coord, rngs
 
 
@@ -681,8 +681,9 @@ def load_run(
     ``env`` overrides scenario parameters (not ``T`` or ``no_swarm``, fixed by the trained run),
     ``algo`` replaces decisions by fixed rules (e.g. ``{"ft": "greedy"}``: the other learners keep
     their trained state); ``device`` defaults to the run's; ``anchor`` replaces the acting margin
-    ``learner.anchor`` (residual acting over the guide rule, 0: off). Raises CheckpointError (no checkpoint,
-    no config, or a policy that cannot act on the overridden scenario) or ConfigError."""
+    ``learner.anchor`` (residual acting over the guide rule, 0: off). Raises CheckpointError (no
+    checkpoint, no config, or a policy that cannot act on the overridden scenario) or
+    ConfigError."""
     run = Path(run_dir)
     if not (run / CHECKPOINT).exists():
         raise ckpt.CheckpointError(f"no checkpoint in {run} (expected {run / CHECKPOINT})")
@@ -696,9 +697,7 @@ def load_run(
         if key in ("T", "no_swarm"):
             raise ConfigError(f"env.{key}: fixed by the trained run, cannot be changed here")
     lr = c["learner"] if anchor is None else {**c["learner"], "anchor": anchor}
-    e = validate(
-        dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}, learner=lr)
-    )
+    e = validate(dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}, learner=lr))
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
     sim, coord, rngs = build(e, resolve_device(c["device"] if device is None else device))
     try:
