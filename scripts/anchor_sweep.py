@@ -54,14 +54,16 @@ def main() -> None:
     assert set(GUIDE_RULES) == set(DECISIONS)
     last = args.first + args.episodes - 1
     print(f"| anchor margin ({len(runs)} runs, eval episodes {args.first}-{last}) "
-          "| eval E^effi (bit/J) |")  # fmt: skip
-    print("|---|---|")
+          "| eval E^effi (bit/J) | per run |")  # fmt: skip
+    print("|---|---|---|")
     for m in args.margins:
-        est = mean_ci(evaluate_at(r, m, args.episodes, args.first) for r in runs)
+        values = [evaluate_at(r, m, args.episodes, args.first) for r in runs]
+        est = mean_ci(values)
         name = f"{m:g}" + (" (learned)" if m == 0 else "")
         if math.isinf(m):
             name = "inf (the heuristic)"
-        print(f"| {name} | {est.fmt()} |", flush=True)
+        per = ", ".join(f"{v:.1f}" for v in values)
+        print(f"| {name} | {est.fmt()} | {per} |", flush=True)
 
 
 if __name__ == "__main__":

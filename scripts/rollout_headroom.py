@@ -116,19 +116,20 @@ def episode(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--first", type=int, default=0, help="first evaluation episode")
     ap.add_argument("--horizon", type=int, default=8)
     ap.add_argument("--mc", type=int, default=4)
     ap.add_argument("--T", type=int, default=100)
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
-    if args.episodes < 1 or args.horizon < 1 or args.mc < 1:
-        raise SystemExit("rollout_headroom: --episodes, --horizon and --mc must be >= 1")
+    if args.episodes < 1 or args.horizon < 1 or args.mc < 1 or args.first < 0:
+        raise SystemExit("rollout_headroom: --episodes, --horizon, --mc >= 1 and --first >= 0")
     over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
     sc = Scenario(**{**over, "T": args.T})
     g, r = [], []
     total = dict.fromkeys(DECIDED, 0)
     roles = {"greedy": RoleMeans(sc), "rollout": RoleMeans(sc)}
-    for i in range(args.episodes):
+    for i in range(args.first, args.first + args.episodes):
         t0 = time.perf_counter()
         g.append(episode(sc, i, False, args.horizon, args.mc, roles["greedy"])[0])
         v, ch = episode(sc, i, True, args.horizon, args.mc, roles["rollout"])
@@ -138,7 +139,9 @@ def main() -> None:
         print(f"episode {i}: greedy {g[-1]:.1f}  rollout {v:.1f}  changes {ch}  "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
     n = args.episodes
-    print(f"\n| policy ({n} eval episodes, T = {args.T}, horizon {args.horizon}, mc {args.mc}) "
+    last = args.first + n - 1
+    print(f"\n| policy (eval episodes {args.first}-{last}, T = {args.T}, horizon {args.horizon}, "
+          f"mc {args.mc}) "
           "| E^effi (bit/J) |\n|---|---|")  # fmt: skip
     print(f"| greedy heuristic | {mean_ci(g).fmt()} |")
     print(f"| rollout improvement of greedy | {mean_ci(r).fmt()} |")
