@@ -2,7 +2,7 @@
 # Regenerate the tables and learning curves of docs/comparison.md (issue 9): paper scale (5 seeds
 # for the best deep RLDC, 3 for the other learners), large and xlarge. About 75 minutes of wall
 # time on 2 cores; each stage skips finished jobs when re-run (sweep re-run). Usage:
-#   bash scripts/comparison.sh [paper|large|xlarge|tables]   (default: all, in that order)
+#   bash scripts/comparison.sh [paper|large|xlarge|anchor|headroom|tables]   (default: all, in that order)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL="eval.episodes=10 hydra/launcher=joblib hydra.launcher.n_jobs=2 progress=off"
@@ -23,6 +23,20 @@ fi
 if [[ $stage == all || $stage == xlarge ]]; then
   rldc-train -m env=xlarge algo=greedy seed=0 train.slots=50 train.episodes=1 eval.episodes=3 hydra/launcher=joblib progress=off name=cmp_xlarge_greedy
   rldc-train -m env=xlarge $BEST seed=0 train.slots=50 train.batch_envs=4 train.episodes=10 eval.every=5 eval.episodes=3 hydra/launcher=joblib progress=off name=cmp_xlarge_best
+fi
+if [[ $stage == all || $stage == anchor ]]; then
+  # Anchored acting: the trained runs at several margins, validation episodes then reported ones.
+  S=runs/sweeps
+  for scale in paper large; do
+    python scripts/anchor_sweep.py $S/cmp_${scale}_best/* --first 100 --margins 0 0.1 0.2 0.3 0.5 1 inf | tee $S/anchor_${scale}_validation.md
+    python scripts/anchor_sweep.py $S/cmp_${scale}_best/* --first 0 --margins 0 0.1 0.2 0.3 0.5 1 inf | tee $S/anchor_${scale}_evaluation.md
+  done
+fi
+if [[ $stage == all || $stage == headroom ]]; then
+  # The rollout planner over greedy (2-5 minutes an episode on one core).
+  python scripts/rollout_headroom.py --episodes 5 > docs/figures/rollout_headroom_paper_0-4.txt &
+  python scripts/rollout_headroom.py --episodes 5 --first 5 > docs/figures/rollout_headroom_paper_5-9.txt
+  wait
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
