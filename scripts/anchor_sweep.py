@@ -20,7 +20,6 @@ import torch
 
 from rldc.algos.coordinator import GUIDE_RULES
 from rldc.analysis.stats import mean_ci
-from rldc.model.decisions import DECISIONS
 from rldc.run.experiment import evaluate, load_run
 
 
@@ -51,7 +50,6 @@ def main() -> None:
     bad = [m for m in args.margins if not m >= 0.0]
     if bad:
         raise SystemExit(f"anchor_sweep: --margins {bad[0]}: must be >= 0 (inf: the heuristic)")
-    assert set(GUIDE_RULES) == set(DECISIONS)
     last = args.first + args.episodes - 1
     print(f"| anchor margin ({len(runs)} runs, eval episodes {args.first}-{last}) "
           "| eval E^effi (bit/J) | per run |")  # fmt: skip

@@ -1,20 +1,20 @@
 """How much better than the greedy heuristic can these decisions do? A rollout-improvement
 policy measures it.
 
-    python scripts/rollout_headroom.py [--episodes 5] [--horizon 4] [--mc 2] [env overrides]
+    python scripts/rollout_headroom.py [--episodes 5] [--first 0] [--horizon 8] [--mc 4] [k=v ...]
 
-At every slot the greedy heuristic (``algo=greedy``) proposes the joint action. For each decision
-and agent, every other valid action is tried, one at a time, with the rest of the joint action
-kept, on copies of the simulator whose future is re-drawn from fresh seeds (``--mc`` of them,
-the same for every candidate: common random numbers; never the real environment's future). Each
-copy then follows the greedy heuristic for ``--horizon`` - 1 more slots, and a candidate is
-scored by the sum of the per-slot E^effi over the horizon (the paper's objective, P1). Every
-agent's best change whose paired gain over the heuristic's own action exceeds twice its standard
-error (over the ``--mc`` common futures) is applied; ER and AP keep their rules. This is one step
-of policy iteration by Monte-Carlo rollouts on top of the heuristic (a model-based planner: it
-uses the simulator as a model, which no learner in rldc does); by the policy-improvement argument it
-should score at least the heuristic, up to the Monte-Carlo noise, and how much more is the
-headroom that the decisions leave over the heuristic at this horizon.
+At every slot the greedy heuristic (``algo=greedy``) proposes the joint action. For each of the
+decisions LT, DC, FT and TD and each agent, every other valid action is tried, one at a time,
+with the rest of the joint action kept, on copies of the simulator whose future is re-drawn
+from fresh seeds (``--mc`` of them, the same for every candidate: common random numbers; never
+the real environment's future). Each copy then follows the greedy heuristic for ``--horizon`` - 1
+more slots, and a candidate is scored by the sum of the per-slot E^effi over the horizon (the
+paper's objective, P1). Every agent's best change whose paired gain over the heuristic's own
+action exceeds twice its standard error (over the ``--mc`` common futures) is applied; ER and AP
+keep their rules. This is one step of policy iteration by Monte-Carlo rollouts on top of the
+heuristic (a model-based planner: it uses the simulator as a model, which no learner in rldc
+does); by the policy-improvement argument it should score at least the heuristic, up to the
+Monte-Carlo noise, and how much more is the headroom the decisions leave at this horizon.
 
 Prints the greedy heuristic and the rollout policy on the same evaluation episodes (common
 random numbers, ``rldc.run.seeds.eval_seed``), mean E^effi with 95% Student-t intervals over

@@ -745,7 +745,7 @@ def evaluate_run(
         "eval_episodes": n,
         "eval_first": first,
         "env_overrides": env,
-        "anchor": loaded.config["learner"].get("anchor", 0.0) if anchor is None else anchor,
+        "anchor": loaded.coord.anchor,  # the margin the policy acted with
         "checkpoint_episode": loaded.state["episode"],
         "path": str(path),
     }
