@@ -1,35 +1,33 @@
 """How much better than the greedy heuristic can these decisions do? A rollout-improvement
 policy measures it.
 
-    python scripts/rollout_headroom.py [--episodes 5] [--first 0] [--horizon 8] [--mc 4] [k=v ...]
+    python scripts/rollout_headroom.py [--episodes 10] [--first 0] [--horizon 8] [--mc 4] [k=v ...]
 
-At every slot the greedy heuristic (``algo=greedy``) proposes the joint action. For each of the
-decisions LT, DC, FT and TD and each agent, every other valid action is tried, one at a time,
-with the rest of the joint action kept, on copies of the simulator whose future is re-drawn
-from fresh seeds (``--mc`` of them, the same for every candidate: common random numbers; never
-the real environment's future). Each copy then follows the greedy heuristic for ``--horizon`` - 1
-more slots, and a candidate is scored by the sum of the per-slot E^effi over the horizon (the
-paper's objective, P1). Every agent's best change whose paired gain over the heuristic's own
-action exceeds twice its standard error (over the ``--mc`` common futures) is applied; ER and AP
-keep their rules. This is one step of policy iteration by Monte-Carlo rollouts on top of the
-heuristic (a model-based planner: it uses the simulator as a model, which no learner in rldc
-does); by the policy-improvement argument it should score at least the heuristic, up to the
-Monte-Carlo noise, and how much more is the headroom the decisions leave at this horizon.
+At every slot the greedy heuristic (``algo=greedy``) proposes the joint action and
+:class:`rldc.algos.rollout.RolloutPlanner` scores every one-agent change of it (LT, DC, FT, TD;
+ER and AP keep their rules) by ``--mc`` Monte-Carlo futures of ``--horizon`` slots on copies of
+the simulator (never the real environment's future), then applies every agent's best change
+whose paired gain exceeds twice its standard error. This is one step of policy iteration by
+rollouts on top of the heuristic (a model-based planner: it uses the simulator as a model); by
+the policy-improvement argument it should score at least the heuristic, up to the Monte-Carlo
+noise, and how much more is the headroom the decisions leave at this horizon.
 
 Prints the greedy heuristic and the rollout policy on the same evaluation episodes (common
-random numbers, ``rldc.run.seeds.eval_seed``), mean E^effi with 95% Student-t intervals over
-episodes, the paired ratio, and how often each decision was changed.
+random numbers: ``rldc.run.seeds.eval_seed`` for the environment, ``eval_stream_state(i, 0)``
+for the heuristic's tie-breaks, as every evaluation in rldc), mean E^effi with 95% Student-t
+intervals over episodes, the paired ratio, how often each decision was changed, and the slot
+decomposition of both policies.
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import time
 
 import numpy as np
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
+from rldc.algos.rollout import DECIDED, RolloutPlanner
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.model.scenario import Scenario
@@ -37,58 +35,9 @@ from rldc.run import seeds
 from rldc.run.metrics import RoleMeans
 from rldc.sim.simulator import Simulator
 
-# ER and AP are left to their rules: a return's cost (the swarm's lost slots, the recharge) lies
-# beyond any short horizon, so short rollouts would send leaders home for the cheap slot.
-DECIDED = ("lt", "dc", "ft", "td")
 SLOT_ROWS = ("captured", "computed_tasks", "delegated_tasks", "overflow_tasks", "drop_no_app",
              "drop_leader_no_app", "dist_m", "hover_s", "e_pro_J", "e_ret_J", "energy_J",
              "ee_bit_per_J")  # fmt: skip
-
-
-def _value(sim: Simulator, greedy: Coordinator, actions: dict, horizon: int, seed: int) -> float:
-    """Sum of E^effi over ``horizon`` slots: ``actions`` now, then the heuristic, on a copy of
-    ``sim`` whose randomness is re-drawn from ``seed``."""
-    s = copy.deepcopy(sim)
-    s.rng = np.random.default_rng(seed)
-    g = greedy.on(s)
-    g.rng = np.random.default_rng([seed, 1])
-    total = float(s.step(actions)["ee"][0])
-    for _ in range(horizon - 1):
-        a, _ = g.act(s.observe(), 0.0)
-        total += float(s.step(a)["ee"][0])
-    return total
-
-
-def improve(
-    sim: Simulator, greedy: Coordinator, obs: dict, base: dict, horizon: int, mc: int, t: int
-) -> tuple[dict, dict[str, int]]:
-    """The heuristic's joint action ``base`` with every agent's best rollout-improving change."""
-    rs = [int(x) for x in np.random.SeedSequence([7, t]).generate_state(mc)]
-
-    def score(actions: dict) -> np.ndarray:
-        return np.array([_value(sim, greedy, actions, horizon, r) for r in rs])
-
-    v0 = score(base)
-    out = {d: a.copy() for d, a in base.items()}
-    changed = dict.fromkeys(DECIDED, 0)
-    for d in DECIDED:
-        mask = obs[f"mask_{d}"][0]
-        for i in range(mask.shape[0]):
-            best, best_gain = None, 0.0
-            for a in np.flatnonzero(mask[i]):
-                if a == base[d][0, i]:
-                    continue
-                trial = {k: v.copy() for k, v in base.items()}
-                trial[d][0, i] = a
-                diff = score(trial) - v0  # paired over the common futures
-                gain = float(diff.mean())
-                se = float(diff.std(ddof=1) / np.sqrt(mc)) if mc > 1 else 0.0
-                if gain > max(best_gain, 2.0 * se):  # a change must beat twice its paired SE
-                    best, best_gain = a, gain
-            if best is not None:
-                out[d][0, i] = best
-                changed[d] += 1
-    return out, changed
 
 
 def episode(
@@ -98,12 +47,15 @@ def episode(
     record to ``roles``. Returns the episode's mean E^effi and the changes per decision."""
     sim = Simulator(sc, batch_size=1, seed=0)
     obs = sim.reset(seed=seeds.eval_seed(i))
-    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng([i, 3]))
+    rng = np.random.default_rng()
+    rng.bit_generator.state = seeds.eval_stream_state(i, 0)  # the rules' evaluation stream
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=rng)
+    planner = RolloutPlanner(sim, greedy, horizon, mc) if rollout else None
     ee, changed = [], dict.fromkeys(DECIDED, 0)
-    for t in range(sc.T):
+    for _ in range(sc.T):
         actions, _ = greedy.act(obs, 0.0)
-        if rollout:
-            actions, ch = improve(sim, greedy, obs, actions, horizon, mc, t)
+        if planner is not None:
+            actions, ch, _ = planner.improve(sim, obs, actions)
             for d in ch:
                 changed[d] += ch[d]
         rec = sim.step(actions)
@@ -115,15 +67,15 @@ def episode(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--first", type=int, default=0, help="first evaluation episode")
     ap.add_argument("--horizon", type=int, default=8)
     ap.add_argument("--mc", type=int, default=4)
     ap.add_argument("--T", type=int, default=100)
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
-    if args.episodes < 1 or args.horizon < 1 or args.mc < 1 or args.first < 0:
-        raise SystemExit("rollout_headroom: --episodes, --horizon, --mc >= 1 and --first >= 0")
+    if args.episodes < 1 or args.horizon < 1 or args.mc < 2 or args.first < 0:
+        raise SystemExit("rollout_headroom: --episodes, --horizon >= 1, --mc >= 2, --first >= 0")
     over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
     sc = Scenario(**{**over, "T": args.T})
     g, r = [], []

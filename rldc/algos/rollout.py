@@ -1,0 +1,213 @@
+"""Monte-Carlo rollout evaluation of one-agent changes to a base policy's joint action.
+
+At a slot, the base policy (the greedy heuristic, a :class:`Coordinator` of fixed rules) proposes
+the joint action. :class:`RolloutPlanner` scores every one-agent change of it -- for each of the
+decisions LT, DC, FT, TD, each agent and each other valid action -- together with the unchanged
+action, on copies of the simulator: all candidates x ``mc`` futures are the rows of one batched
+:class:`Simulator`, so one slot of every rollout is one vectorised ``step``. Each copy plays the
+candidate now and then the base policy for ``horizon - 1`` more slots (cut at the episode's end,
+slot T); a candidate's value is the sum of the per-slot E^effi (bit/J) over those slots, the
+paper's objective (P1) restricted to the horizon.
+
+The futures are drawn by the planner, never read from the real environment: ``mc`` request
+sequences (each device requests with probability p_request a Zipf-ranked type; the ranking is
+re-drawn every ``shift_every`` slots, as in the simulator) from ``default_rng([seed, t, j])``,
+shared by all candidates (common random numbers), so a candidate's gain over the base action is
+paired future by future; so are the base policy's tie-breaks in the rollouts (its uniform draws
+are drawn per future and repeated for every candidate, :class:`CommonDraws`).
+
+ER and AP are not changed: a return's cost (the swarm's lost slots, the recharge) lies beyond any
+short horizon, so short rollouts would send leaders home for the cheap slot.
+
+:meth:`RolloutPlanner.improve` is one step of policy iteration on top of the base policy: every
+agent's best change whose paired gain exceeds twice its standard error (over the ``mc`` futures)
+is applied. :meth:`RolloutPlanner.gains` returns every candidate's mean gain, which
+``scripts/rollout_distil.py`` regresses (approximate policy iteration with rollouts).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rldc.algos.coordinator import Coordinator
+from rldc.sim.simulator import Simulator
+
+#: The decisions a rollout may change (ER and AP keep the base policy's choice).
+DECIDED = ("lt", "dc", "ft", "td")
+#: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
+#: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
+STATE = ("leader_cell", "follower_off", "leader_of", "energy", "placement_L", "omega_L",
+         "omega_F", "popularity", "cell_requests")  # fmt: skip
+
+
+def load_state(dst: Simulator, src: Simulator, env: int = 0) -> None:
+    """Make every environment of ``dst`` a copy of environment ``env`` of ``src`` (same scenario):
+    devices, positions, swarms, batteries, placements, popularity, last slot's requests, slot t.
+    The next ``step`` of any row of ``dst`` then equals ``src``'s for the same actions and
+    requests (tested)."""
+    n = dst.B
+    pos = src.device_pos[env : env + 1]
+    if not np.array_equal(dst.device_pos[0], pos[0]):  # devices are static within an episode
+        dst.set_devices(np.repeat(pos, n, axis=0))
+    for name in STATE:
+        setattr(dst, name, np.repeat(getattr(src, name)[env : env + 1], n, axis=0))
+    dst.t = src.t
+    dst.refresh()
+
+
+class CommonDraws:
+    """The ``random`` method of a generator for a batch whose rows are (candidate, future)
+    pairs, row = candidate * n_futures + future: each future's uniforms are drawn once and
+    repeated for every candidate (common random numbers for the rules' tie-breaks; the rules
+    draw only ``rng.random(shape)`` with the batch axis first)."""
+
+    def __init__(self, rng: np.random.Generator, n_futures: int) -> None:
+        self.rng, self.n = rng, n_futures
+
+    def random(self, shape: tuple[int, ...]) -> NDArray[np.float64]:
+        reps, rest = divmod(shape[0], self.n)
+        if rest:
+            raise ValueError(f"CommonDraws: batch {shape[0]} is not a multiple of {self.n}")
+        u = self.rng.random((self.n, *shape[1:]))
+        return np.tile(u, (reps,) + (1,) * (len(shape) - 1))
+
+
+@dataclass
+class Gains:
+    """Every one-agent change's paired gain over the base action, per decision ``d``:
+    ``mean[d]``, ``se[d]`` (n_agents, n_actions) in bit/J summed over the horizon; 0 at the
+    base action, NaN at masked actions. ``base[d]`` (n_agents,) is the base action."""
+
+    mean: dict[str, NDArray[np.float64]]
+    se: dict[str, NDArray[np.float64]]
+    base: dict[str, NDArray[np.int64]]
+
+
+class RolloutPlanner:
+    """Scores one-agent changes of ``base_policy``'s actions on a batch-1 simulator of the
+    scenario ``sim.sc`` by Monte-Carlo rollouts (module docstring). ``base_policy`` must be a
+    coordinator of fixed rules; it is re-bound to the rollout batch, with its own generator."""
+
+    def __init__(
+        self, sim: Simulator, base_policy: Coordinator, horizon: int = 8, mc: int = 4,
+        seed: int = 7, decisions: tuple[str, ...] = DECIDED,
+    ) -> None:  # fmt: skip
+        if sim.B != 1:
+            raise ValueError(f"RolloutPlanner plans for one environment, got batch_size={sim.B}")
+        if base_policy.learners:
+            raise ValueError("RolloutPlanner: the base policy must be fixed rules (no learners)")
+        if not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon={horizon!r}: must be an integer >= 1")
+        if not isinstance(mc, int) or mc < 2:
+            raise ValueError(f"mc={mc!r}: must be an integer >= 2 (a paired SE needs two)")
+        bad = sorted(set(decisions) - set(DECIDED))
+        if bad:
+            raise ValueError(f"decisions {bad}: a rollout may change only {list(DECIDED)}")
+        self.sc, self.horizon, self.mc, self.seed = sim.sc, horizon, mc, seed
+        self.decisions = tuple(decisions)
+        n = sim.sc.action_counts
+        self.width = {d: (getattr(sim, "M" if d == "lt" else "N"), n[d]) for d in self.decisions}
+        self.n_cand = 1 + sum(k * (a - 1) for k, a in self.width.values())
+        self.batch = Simulator(sim.sc, batch_size=self.n_cand * mc, seed=0)
+        self.policy = base_policy.on(self.batch)
+        # Zipf inverse CDF of the simulator (same cdf: same scenario)
+        self._cdf = sim.zipf_cdf
+
+    # -------------------------------------------------------------- futures
+    def _futures(self, sim: Simulator, H: int) -> tuple[NDArray, NDArray]:
+        """``mc`` exogenous futures of H slots: requests (mc, H, K) and the popularity ranking
+        in force after each slot (mc, H, C)."""
+        sc, K, C, t = self.sc, sim.K, sim.C, sim.t
+        req = np.empty((self.mc, H, K), dtype=np.int64)
+        pop = np.empty((self.mc, H, C), dtype=np.int64)
+        for j in range(self.mc):  # mc is small; each future is vectorised over devices
+            rng = np.random.default_rng([self.seed, t, j])
+            rank = sim.popularity[0]
+            u = rng.random((H, 2, K))
+            for h in range(H):
+                typ = rank[self._cdf.searchsorted(u[h, 1], side="right")]
+                req[j, h] = np.where(u[h, 0] < sc.p_request, typ, -1)
+                if (t + h + 1) % sc.shift_every == 0:
+                    rank = np.argsort(rng.random(C))
+                pop[j, h] = rank
+        return req, pop
+
+    # ----------------------------------------------------------- candidates
+    def _candidates(self, obs: dict, base: dict) -> tuple[dict, list]:
+        """Joint actions of every candidate (n_cand, ...) -- row 0 the base, then each
+        (decision, agent, other action) in order, the base action where it is masked -- and
+        the (decision, agent index, action index, valid) arrays of rows 1..n_cand-1."""
+        acts = {k: np.repeat(v, self.n_cand, axis=0) for k, v in base.items()}
+        index = []
+        row = 1
+        for d in self.decisions:
+            k, A = self.width[d]
+            b = base[d][0]
+            agent = np.repeat(np.arange(k), A - 1)
+            j = np.arange(A - 1)[None]
+            other = (j + (j >= b[:, None])).ravel()  # each agent's actions but its base one
+            valid = obs[f"mask_{d}"][0][agent, other]
+            rows = np.arange(row, row + k * (A - 1))
+            acts[d][rows, agent] = np.where(valid, other, b[agent])
+            index.append((d, agent, other, valid))
+            row += k * (A - 1)
+        return acts, index
+
+    def gains(self, sim: Simulator, obs: dict, base: dict) -> Gains:
+        """Paired gains of every one-agent change of the joint action ``base`` (B = 1 arrays)
+        at ``sim``'s current slot."""
+        H = min(self.horizon, self.sc.T - sim.t)
+        if H < 1:
+            raise ValueError("RolloutPlanner.gains: the episode is over (t = T)")
+        req, pop = self._futures(sim, H)
+        acts, index = self._candidates(obs, base)
+        mc = self.mc
+        rows = {k: np.repeat(v, mc, axis=0) for k, v in acts.items()}  # row = cand * mc + j
+        b = self.batch
+        load_state(b, sim)
+        self.policy.rng = CommonDraws(np.random.default_rng([self.seed, sim.t, mc]), mc)
+        value = np.zeros(b.B)
+        for h in range(H):
+            if h:
+                rows, _ = self.policy.act(b.observe(), 0.0)
+            value += b.step(rows, requests=np.tile(req[:, h], (self.n_cand, 1)))["ee"]
+            b.popularity = np.tile(pop[:, h], (self.n_cand, 1))
+        v = self.last_values = value.reshape(self.n_cand, mc)  # kept for diagnostics
+        diff = v[1:] - v[0]  # paired over the common futures
+        g_mean, g_se = diff.mean(axis=1), diff.std(axis=1, ddof=1) / np.sqrt(mc)
+        out_m, out_s, out_b = {}, {}, {}
+        at = 0
+        for d, agent, other, valid in index:
+            k, A = self.width[d]
+            m = np.full((k, A), np.nan)
+            s = np.full((k, A), np.nan)
+            sl = slice(at, at + agent.size)
+            m[agent[valid], other[valid]] = g_mean[sl][valid]
+            s[agent[valid], other[valid]] = g_se[sl][valid]
+            bd = base[d][0].astype(np.int64)
+            m[np.arange(k), bd] = 0.0
+            s[np.arange(k), bd] = 0.0
+            out_m[d], out_s[d], out_b[d] = m, s, bd
+            at += agent.size
+        return Gains(out_m, out_s, out_b)
+
+    def improve(
+        self, sim: Simulator, obs: dict, base: dict
+    ) -> tuple[dict[str, NDArray[np.int64]], dict[str, int], Gains]:
+        """``base`` with every agent's best change whose paired gain is positive and more than
+        twice its SE; also the number of changes per decision and the gains."""
+        g = self.gains(sim, obs, base)
+        out = {k: v.copy() for k, v in base.items()}
+        changed = {}
+        for d in self.decisions:
+            m = g.mean[d]
+            ok = np.nan_to_num(m, nan=-np.inf)
+            ok = np.where((m > 0.0) & (m > 2.0 * g.se[d]), ok, -np.inf)
+            best = ok.argmax(axis=1)
+            take = np.isfinite(ok.max(axis=1))
+            out[d][0] = np.where(take, best, base[d][0])
+            changed[d] = int(take.sum())
+        return out, changed, g

@@ -1,0 +1,155 @@
+"""rldc.algos.rollout: the batched rollout planner copies the state exactly, scores candidates
+against a batch-1 oracle, uses common random numbers, never touches the real environment and
+proposes only valid changes of the decided decisions; scripts/rollout_headroom.py runs."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+
+import numpy as np
+import pytest
+
+from rldc.algos.coordinator import GUIDE_RULES, Coordinator
+from rldc.algos.rollout import DECIDED, CommonDraws, RolloutPlanner, load_state
+from rldc.model.scenario import Scenario
+from rldc.run.metrics import RoleMeans
+from rldc.sim.simulator import Simulator
+
+from .conftest import REPO
+
+SC = Scenario(M=2, N=4, K=60, W=900.0, T=6)
+
+
+def _setup(slots: int = 2):
+    sim = Simulator(SC, batch_size=1, seed=0)
+    obs = sim.reset(seed=3)
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng(1))
+    for _ in range(slots):  # leave the start state: energies, requests, placements move
+        a, _ = greedy.act(obs, 0.0)
+        sim.step(a)
+        obs = sim.observe()
+    actions, _ = greedy.act(obs, 0.0)
+    return sim, greedy, obs, actions
+
+
+def _state(sim: Simulator) -> dict:
+    keep = {k: copy.deepcopy(v) for k, v in vars(sim).items() if k not in ("tab", "sc")}
+    keep["rng"] = sim.rng.bit_generator.state
+    return keep
+
+
+def test_load_state_makes_every_row_step_like_the_source() -> None:
+    sim, _, obs, actions = _setup()
+    dst = Simulator(SC, batch_size=3, seed=9)
+    load_state(dst, sim)
+    got = dst.observe()
+    for k, v in obs.items():
+        for r in range(3):
+            np.testing.assert_array_equal(got[k][r], v[0], err_msg=k)
+    req = np.random.default_rng(0).integers(-1, SC.C, size=(1, SC.K))
+    ref = copy.deepcopy(sim).step(actions, requests=req)
+    rec = dst.step({k: np.repeat(v, 3, 0) for k, v in actions.items()}, np.repeat(req, 3, 0))
+    for k in ("ee", "energy", "tasks", "e_pro_L", "e_comp_F", "E_remain", "task_F"):
+        for r in range(3):
+            np.testing.assert_array_equal(rec[k][r], ref[k][0], err_msg=k)
+
+
+def test_common_draws_repeat_each_future_for_every_candidate() -> None:
+    u = CommonDraws(np.random.default_rng(0), 2).random((6, 3))
+    np.testing.assert_array_equal(u[0::2], np.repeat(u[:1], 3, 0))  # future 0 rows
+    np.testing.assert_array_equal(u[1::2], np.repeat(u[1:2], 3, 0))
+    assert not np.array_equal(u[0], u[1])
+    with pytest.raises(ValueError, match="multiple"):
+        CommonDraws(np.random.default_rng(0), 4).random((6, 3))
+
+
+def test_one_slot_gains_equal_a_batch_one_oracle() -> None:
+    sim, greedy, obs, actions = _setup()
+    pl = RolloutPlanner(sim, greedy, horizon=1, mc=3)
+    g = pl.gains(sim, obs, actions)
+    req, _ = pl._futures(sim, 1)
+
+    def value(acts: dict) -> np.ndarray:
+        return np.array([copy.deepcopy(sim).step(acts, req[j, :1])["ee"][0] for j in range(3)])
+
+    v0 = value(actions)
+    for d in DECIDED:
+        mask = obs[f"mask_{d}"][0]
+        assert np.isnan(g.mean[d][~mask]).all(), d
+        assert (g.mean[d][np.arange(mask.shape[0]), actions[d][0]] == 0.0).all(), d
+        for i, a in zip(*np.nonzero(mask)):
+            if a == actions[d][0, i]:
+                continue
+            trial = {k: v.copy() for k, v in actions.items()}
+            trial[d][0, i] = a
+            diff = value(trial) - v0
+            np.testing.assert_allclose(g.mean[d][i, a], diff.mean(), rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(g.se[d][i, a], diff.std(ddof=1) / np.sqrt(3), atol=1e-9)
+
+
+def test_rollouts_are_paired_repeatable_and_leave_the_real_environment() -> None:
+    sim, greedy, obs, actions = _setup()
+    before = _state(sim)
+    pl = RolloutPlanner(sim, greedy, horizon=3, mc=2)
+    a = pl.gains(sim, obs, actions)
+    v = pl.last_values
+    # masked candidates play the base action: with common random numbers their rows equal it
+    filled = np.concatenate([~obs[f"mask_{d}"][0][i, :].compress(
+        np.arange(obs[f"mask_{d}"].shape[-1]) != actions[d][0, i]) for d in DECIDED
+        for i in range(obs[f"mask_{d}"].shape[1])])  # fmt: skip
+    assert filled.any()
+    np.testing.assert_array_equal(v[1:][filled], np.repeat(v[:1], filled.sum(), 0))
+    b = pl.gains(sim, obs, actions)
+    for d in DECIDED:
+        np.testing.assert_array_equal(a.mean[d], b.mean[d])
+    after = _state(sim)
+    for k in before:
+        if isinstance(before[k], np.ndarray):
+            np.testing.assert_array_equal(after[k], before[k], err_msg=k)
+    assert after["rng"] == before["rng"] and after["t"] == before["t"]
+
+
+def test_improvements_are_the_best_significant_valid_changes() -> None:
+    sim, greedy, obs, actions = _setup()
+    out, changed, g = RolloutPlanner(sim, greedy, horizon=2, mc=3).improve(sim, obs, actions)
+    assert set(out) == set(actions)
+    for d, a in out.items():
+        assert a.shape == actions[d].shape and a.dtype == actions[d].dtype
+        chosen = np.take_along_axis(obs[f"mask_{d}"], a[..., None], axis=-1)[..., 0]
+        assert chosen.all(), d
+        moved = a[0] != actions[d][0]
+        if d not in DECIDED:
+            assert not moved.any(), f"{d} is left to its rule"
+            continue
+        assert moved.sum() == changed[d]
+        m, se = g.mean[d], g.se[d]
+        sig = np.where((m > 0) & (m > 2 * se), m, -np.inf)
+        for i in range(a.shape[1]):
+            if moved[i]:
+                assert sig[i, a[0, i]] == sig[i].max() > 0
+            else:
+                assert not np.isfinite(sig[i]).any()
+
+
+def test_planner_refuses_bad_settings() -> None:
+    sim, greedy, _, _ = _setup(0)
+    with pytest.raises(ValueError, match="mc=1"):
+        RolloutPlanner(sim, greedy, mc=1)
+    with pytest.raises(ValueError, match="horizon=0"):
+        RolloutPlanner(sim, greedy, horizon=0)
+    with pytest.raises(ValueError, match="only"):
+        RolloutPlanner(sim, greedy, decisions=("er",))
+    with pytest.raises(ValueError, match="batch_size=2"):
+        RolloutPlanner(Simulator(SC, batch_size=2, seed=0), greedy)
+
+
+def test_headroom_script_runs_an_episode() -> None:
+    spec = importlib.util.spec_from_file_location(
+        "rollout_headroom", REPO / "scripts" / "rollout_headroom.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    roles = RoleMeans(SC)
+    ee, changed = mod.episode(SC, 0, True, horizon=2, mc=2, roles=roles)
+    assert np.isfinite(ee) and ee > 0 and set(changed) == set(DECIDED)
