@@ -1,0 +1,245 @@
+"""Approximate policy iteration with rollouts: distil the rollout planner into per-type networks.
+
+    python scripts/rollout_distil.py --seed 0 [--episodes 40] [--horizon 8] [--mc 4]
+        [--margins 0 25 50 100 200] [--out runs/distil/s0] [k=v ...]
+
+1. Collect. ``--episodes`` training episodes (environment seeds ``rldc.run.seeds.train_seed``,
+   disjoint from the evaluation episodes) are played by the rollout improvement of the greedy
+   heuristic (:class:`rldc.algos.rollout.RolloutPlanner`). At every slot the planner's paired
+   gain of every valid action of every LT, DC, FT and TD agent over greedy's action (bit/J summed
+   over the horizon) is stored with the agent's DQN features (``rldc.envs.features``; followers
+   see the greedy leaders' planned moves, as the gains assume them).
+2. Fit. One network per decision, shared by that decision's agents (the DQN heads' layout),
+   regresses the gains of the valid actions (masked mean squared error; greedy's own action has
+   gain 0): a learned advantage over the heuristic, A(s, a) = Q^greedy(s, a) - Q^greedy(s, greedy).
+3. Act and evaluate. The learned policy is anchored acting over greedy (``learner.anchor``): an
+   agent keeps greedy's action unless the best valid action's predicted gain exceeds greedy's by
+   more than the margin (bit/J over the horizon). The margin is chosen on validation episodes
+   (evaluation episodes 100-109), then the policy and greedy are evaluated on the common
+   evaluation episodes 0-9 (``rldc.run.experiment.evaluate``: seeds and tie-break streams of every
+   evaluation in rldc). No rollouts are made when acting.
+
+Writes ``data.npz`` (the collected features and gains), ``heads.pt`` and ``result.json`` to
+``--out`` and prints the numbers. This is a model-based learner: the collection uses the
+simulator as a model (copies of the current state with re-drawn futures), which the model-free
+learners of rldc do not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from rldc.algos.coordinator import GUIDE_RULES, Coordinator
+from rldc.algos.rollout import DECIDED, RolloutPlanner
+from rldc.analysis.stats import mean_ci
+from rldc.cli.evaluate import env_overrides
+from rldc.envs.features import FeatureEncoder
+from rldc.model.scenario import Scenario
+from rldc.run import seeds
+from rldc.run.experiment import evaluate
+from rldc.sim.plan import leader_next_cell, with_plan
+from rldc.sim.simulator import Simulator
+
+VALIDATION_FIRST = 100  # evaluation episodes 100.. choose the margin; 0..9 report
+
+
+def collect(
+    sc: Scenario, seed: int, episodes: int, horizon: int, mc: int, log: bool = True
+) -> dict[str, dict[str, np.ndarray]]:
+    """Features, gains, masks and greedy actions of every decided agent-slot (module step 1)."""
+    sim = Simulator(sc, batch_size=1, seed=0)
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(seed))
+    planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed)
+    enc = FeatureEncoder(sim)
+    side = sim.Gc if sc.flat else sc.G
+    data: dict[str, dict[str, list]] = {d: {"x": [], "g": [], "m": [], "a": []} for d in DECIDED}
+    for e in range(episodes):
+        t0 = time.perf_counter()
+        obs = sim.reset(seed=seeds.train_seed(seed, e))
+        greedy.reset()
+        for _ in range(sc.T):
+            base, _ = greedy.act(obs, 0.0)
+            pobs = with_plan(obs, leader_next_cell(obs, base["er"], base["lt"], side))
+            feats = {**enc(obs, "leader"), **enc(pobs, "follower")}
+            actions, _, g = planner.improve(sim, obs, base)
+            for d in DECIDED:
+                data[d]["x"].append(feats[d][0])
+                data[d]["g"].append(np.nan_to_num(g.mean[d], nan=0.0).astype(np.float32))
+                data[d]["m"].append(obs[f"mask_{d}"][0])
+                data[d]["a"].append(g.base[d])
+            sim.step(actions)
+            obs = sim.observe()
+        if log:
+            print(f"collect episode {e}: {time.perf_counter() - t0:.0f} s", flush=True)
+    return {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
+
+
+class AdvantageHead:
+    """A decision's learned advantage over the heuristic: an MLP features -> gain per action
+    (bit/J over the planner's horizon), with the learner interface the coordinator's anchored
+    acting needs (``q_values``, ``act``; ``update`` learns nothing)."""
+
+    def __init__(self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0) -> None:
+        torch.manual_seed(seed)
+        self.net = nn.Sequential(
+            nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, n_actions),
+        )  # fmt: skip
+        self.scale = 1.0  # targets are divided by it while fitting
+
+    def fit(
+        self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int
+    ) -> tuple[float, float]:
+        """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
+        of the rows (the last episodes) are held out. Returns (train, held-out) MSE in
+        (bit/J)^2."""
+        valid = m.astype(np.float32)
+        self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
+        X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
+        cut = int(0.9 * len(X))
+        gen = torch.Generator().manual_seed(seed)
+        opt = torch.optim.Adam(self.net.parameters(), lr=1e-3)
+
+        def loss(i: torch.Tensor) -> torch.Tensor:
+            err = (self.net(X[i]) - Y[i]) ** 2 * V[i]
+            return err.sum() / V[i].sum().clamp(min=1.0)
+
+        for _ in range(epochs):
+            for i in torch.randperm(cut, generator=gen).split(256):
+                opt.zero_grad()
+                loss(i).backward()
+                opt.step()
+        with torch.no_grad():
+            tr = float(loss(torch.arange(cut))) * self.scale**2
+            ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2
+        return tr, ho
+
+    def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            q = self.net(torch.from_numpy(np.array(state, dtype=np.float32))).numpy() * self.scale
+        return np.where(mask, q, -np.inf)
+
+    def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
+        return self.q_values(state, mask).argmax(axis=-1)
+
+    def update(self, *args, **kwargs) -> dict[str, float]:
+        return {}
+
+    def size(self) -> int:
+        return sum(p.numel() for p in self.net.parameters())
+
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "scale": self.scale}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.net.load_state_dict(d["net"])
+        self.scale = float(d["scale"])
+
+
+def policy(sim: Simulator, heads: dict[str, AdvantageHead], margin: float, seed: int):
+    """Anchored acting over greedy with the learned advantages (margin 0: their argmax)."""
+    encs: dict[int, FeatureEncoder] = {}
+
+    def state_fn(obs, s, role=None):
+        enc = encs.setdefault(id(s), FeatureEncoder(s))
+        return enc(obs, role)
+
+    sources = {**GUIDE_RULES, **dict.fromkeys(DECIDED, "learn")}
+    return Coordinator(
+        sim, sources, lambda d, s: heads[d.name], rng=seeds.rules_rng(seed),
+        state_fn=state_fn, anchor=margin,
+    )  # fmt: skip
+
+
+def scores(sc: Scenario, coord: Coordinator, first: int, n: int) -> list[float]:
+    sim = Simulator(sc, batch_size=1, seed=0)
+    return evaluate(sim, coord.on(sim), n, {"rules": coord.rng}, first)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=40, help="training episodes collected")
+    ap.add_argument("--horizon", type=int, default=8)
+    ap.add_argument("--mc", type=int, default=4)
+    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 25.0, 50.0, 100.0, 200.0])
+    ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
+    ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
+    args = ap.parse_args()
+    if args.episodes < 2 or args.horizon < 1 or args.mc < 2 or args.epochs < 1:
+        raise SystemExit(
+            "rollout_distil: --episodes >= 2, --horizon >= 1, --mc >= 2, --epochs >= 1"
+        )
+    if any(m < 0 for m in args.margins):
+        raise SystemExit("rollout_distil: --margins must be >= 0")
+    torch.set_num_threads(1)
+    over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
+    sc = Scenario(**over)
+    out = args.out or Path("runs/distil") / f"s{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    data_file = out / "data.npz"
+    if data_file.exists():
+        z = np.load(data_file)
+        data = {d: {k: z[f"{d}_{k}"] for k in ("x", "g", "m", "a")} for d in DECIDED}
+        print(f"loaded {data_file}")
+    else:
+        data = collect(sc, args.seed, args.episodes, args.horizon, args.mc)
+        tmp = out / "data.tmp.npz"
+        np.savez_compressed(tmp, **{f"{d}_{k}": v for d, c in data.items() for k, v in c.items()})
+        tmp.replace(data_file)
+    t_collect = time.perf_counter() - t0
+    heads, fit = {}, {}
+    for i, d in enumerate(DECIDED):
+        c = data[d]
+        n_rows = c["x"].shape[0] * c["x"].shape[1]
+        x = c["x"].reshape(n_rows, -1)
+        g = c["g"].reshape(n_rows, -1)
+        m = c["m"].reshape(n_rows, -1)
+        heads[d] = AdvantageHead(x.shape[1], g.shape[1], seed=seeds.decision_seed(args.seed, d))
+        fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i)
+        print(f"fit {d}: rows {n_rows}, mse train {fit[d][0]:.0f} held-out {fit[d][1]:.0f} "
+              f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
+    torch.save({d: h.state_dict() for d, h in heads.items()}, out / "heads.pt")
+    t_fit = time.perf_counter() - t0
+    n = args.eval_episodes
+    val = {m: float(np.mean(scores(sc, policy(Simulator(sc), heads, m, args.seed), VALIDATION_FIRST, n)))
+           for m in args.margins}  # fmt: skip
+    g_val = float(np.mean(scores(sc, Coordinator(Simulator(sc), dict(GUIDE_RULES), None,
+                                                  rng=seeds.rules_rng(args.seed)), VALIDATION_FIRST, n)))  # fmt: skip
+    best = max(val, key=val.get)
+    test = scores(sc, policy(Simulator(sc), heads, best, args.seed), 0, n)
+    greedy = scores(sc, Coordinator(Simulator(sc), dict(GUIDE_RULES), None,
+                                    rng=seeds.rules_rng(args.seed)), 0, n)  # fmt: skip
+    all_test = {m: float(np.mean(scores(sc, policy(Simulator(sc), heads, m, args.seed), 0, n)))
+                for m in args.margins}  # fmt: skip
+    res = {
+        "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,
+        "horizon": args.horizon, "mc": args.mc, "wall_collect_s": t_collect,
+        "wall_fit_s": t_fit - t_collect, "wall_s": time.perf_counter() - t0,
+        "fit_mse": fit, "validation": {"greedy": g_val, **{str(m): v for m, v in val.items()}},
+        "margin": best, "test": test, "test_mean": float(np.mean(test)), "greedy": greedy,
+        "greedy_mean": float(np.mean(greedy)), "test_by_margin": {str(m): v for m, v in all_test.items()},
+    }  # fmt: skip
+    (out / "result.json").write_text(json.dumps(res, indent=1))
+    print(f"validation (episodes {VALIDATION_FIRST}-{VALIDATION_FIRST + n - 1}): greedy {g_val:.1f}, "
+          + ", ".join(f"m={m:g} {v:.1f}" for m, v in val.items()))  # fmt: skip
+    print(
+        f"test (episodes 0-{n - 1}), margin {best:g}: {mean_ci(test).fmt()}  "
+        f"greedy {mean_ci(greedy).fmt()}  ratio {np.mean(test) / np.mean(greedy):.3f}"
+    )
+    print("test by margin: " + ", ".join(f"m={m:g} {v:.1f}" for m, v in all_test.items()))
+    print(f"wall: collect {t_collect:.0f} s, total {res['wall_s']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
