@@ -33,9 +33,10 @@ if [[ $stage == all || $stage == anchor ]]; then
   done
 fi
 if [[ $stage == all || $stage == headroom ]]; then
-  # The rollout planner over greedy (2-5 minutes an episode on one core).
-  python scripts/rollout_headroom.py --episodes 5 > docs/figures/rollout_headroom_paper_0-4.txt &
-  python scripts/rollout_headroom.py --episodes 5 --first 5 > docs/figures/rollout_headroom_paper_5-9.txt
+  # The rollout planner over greedy (10-30 s an episode on one core at the paper scale).
+  export OMP_NUM_THREADS=1
+  python scripts/rollout_headroom.py --episodes 10 > docs/figures/rollout_headroom_paper.txt &
+  python scripts/rollout_headroom.py --episodes 10 --mc 8 > docs/figures/rollout_headroom_paper_mc8.txt
   wait
 fi
 if [[ $stage == all || $stage == tables ]]; then

@@ -19,6 +19,11 @@
    evaluation episodes 0-9 (``rldc.run.experiment.evaluate``: seeds and tie-break streams of every
    evaluation in rldc). No rollouts are made when acting.
 
+The heads read the DQN features and, with ``--rule`` (the default), the rule block
+(:func:`rule_block`: greedy's action one-hot, and for FT how many other followers aim at the same
+cell), since the gains are relative to greedy's action. Re-running with the same ``--out`` reuses
+the collected ``data.npz`` (a new fit and evaluation, no new collection).
+
 Writes ``data.npz`` (the collected features and gains), ``heads.pt`` and ``result.json`` to
 ``--out`` and prints the numbers. This is a model-based learner: the collection uses the
 simulator as a model (copies of the current state with re-drawn futures), which the model-free
@@ -38,16 +43,32 @@ from torch import nn
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED, RolloutPlanner
+from rldc.algos.rules import RULES
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.envs.features import FeatureEncoder
 from rldc.model.scenario import Scenario
 from rldc.run import seeds
 from rldc.run.experiment import evaluate
-from rldc.sim.plan import leader_next_cell, with_plan
-from rldc.sim.simulator import Simulator
+from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
+from rldc.sim.simulator import STEPS, Simulator
 
+COLS = ("x", "r", "g", "m", "a")  # features, rule block, gains, mask, greedy's action
 VALIDATION_FIRST = 100  # evaluation episodes 100.. choose the margin; 0..9 report
+
+
+def rule_block(sim: Simulator, obs: dict, d: str) -> np.ndarray:
+    """What the advantage is relative to, as features (B, n_agents, A + 1): the one-hot of the
+    greedy rule's action (ties broken by a fixed generator, so collection and acting agree) and,
+    for FT, how many other followers' greedy targets are the same small cell (0 elsewhere)."""
+    a = RULES[d][GUIDE_RULES[d]](sim, obs, np.random.default_rng(0))
+    out = np.zeros((*a.shape, sim.sc.action_counts[d] + 1), dtype=np.float32)
+    np.put_along_axis(out, a[..., None], 1.0, axis=-1)
+    if d == "ft":
+        _, cell = planned_cells(obs, sim.L, sim.sc.flat)
+        tgt = cell + STEPS[a]
+        out[..., -1] = (tgt[:, :, None] == tgt[:, None, :]).all(axis=-1).sum(axis=-1) - 1
+    return out
 
 
 def collect(
@@ -59,7 +80,7 @@ def collect(
     planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed)
     enc = FeatureEncoder(sim)
     side = sim.Gc if sc.flat else sc.G
-    data: dict[str, dict[str, list]] = {d: {"x": [], "g": [], "m": [], "a": []} for d in DECIDED}
+    data: dict[str, dict[str, list]] = {d: {k: [] for k in COLS} for d in DECIDED}
     for e in range(episodes):
         t0 = time.perf_counter()
         obs = sim.reset(seed=seeds.train_seed(seed, e))
@@ -71,6 +92,7 @@ def collect(
             actions, _, g = planner.improve(sim, obs, base)
             for d in DECIDED:
                 data[d]["x"].append(feats[d][0])
+                data[d]["r"].append(rule_block(sim, obs if d == "lt" else pobs, d)[0])
                 data[d]["g"].append(np.nan_to_num(g.mean[d], nan=0.0).astype(np.float32))
                 data[d]["m"].append(obs[f"mask_{d}"][0])
                 data[d]["a"].append(g.base[d])
@@ -143,13 +165,20 @@ class AdvantageHead:
         self.scale = float(d["scale"])
 
 
-def policy(sim: Simulator, heads: dict[str, AdvantageHead], margin: float, seed: int):
-    """Anchored acting over greedy with the learned advantages (margin 0: their argmax)."""
+def policy(
+    sim: Simulator, heads: dict[str, AdvantageHead], margin: float, seed: int, rule: bool = True
+) -> Coordinator:
+    """Anchored acting over greedy with the learned advantages (margin 0: their argmax);
+    ``rule``: the heads read the rule block (:func:`rule_block`) after the features."""
     encs: dict[int, FeatureEncoder] = {}
 
     def state_fn(obs, s, role=None):
         enc = encs.setdefault(id(s), FeatureEncoder(s))
-        return enc(obs, role)
+        out = enc(obs, role)
+        if rule:
+            out = {d: np.concatenate([x, rule_block(s, obs, d)], axis=-1) if d in DECIDED else x
+                   for d, x in out.items()}  # fmt: skip
+        return out
 
     sources = {**GUIDE_RULES, **dict.fromkeys(DECIDED, "learn")}
     return Coordinator(
@@ -158,9 +187,41 @@ def policy(sim: Simulator, heads: dict[str, AdvantageHead], margin: float, seed:
     )  # fmt: skip
 
 
+def greedy(sim: Simulator, seed: int) -> Coordinator:
+    """The greedy heuristic (``algo=greedy``) with a run's rules generator."""
+    return Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(seed))
+
+
 def scores(sc: Scenario, coord: Coordinator, first: int, n: int) -> list[float]:
+    """E^effi of evaluation episodes first..first+n-1 (the evaluation seeds and streams)."""
     sim = Simulator(sc, batch_size=1, seed=0)
     return evaluate(sim, coord.on(sim), n, {"rules": coord.rng}, first)
+
+
+def choose_and_test(
+    sc: Scenario, heads: dict[str, AdvantageHead], margins: list[float], seed: int, n: int,
+    rule: bool = True,
+) -> dict:  # fmt: skip
+    """The margin with the best mean on the validation episodes, then the reported episodes
+    0..n-1 at that margin (and, for transparency, at every margin) and greedy on both sets."""
+    sim = Simulator(sc, batch_size=1, seed=0)
+
+    def mean(first: int, m: float | None) -> float:
+        c = greedy(sim, seed) if m is None else policy(sim, heads, m, seed, rule)
+        return float(np.mean(scores(sc, c, first, n)))
+
+    val = {m: mean(VALIDATION_FIRST, m) for m in margins}
+    best = max(val, key=val.get)
+    return {
+        "validation": {
+            "greedy": mean(VALIDATION_FIRST, None),
+            **{str(m): v for m, v in val.items()},
+        },
+        "margin": best,
+        "test": scores(sc, policy(sim, heads, best, seed, rule), 0, n),
+        "greedy": scores(sc, greedy(sim, seed), 0, n),
+        "test_by_margin": {str(m): mean(0, m) for m in margins},
+    }
 
 
 def main() -> None:
@@ -172,6 +233,8 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 25.0, 50.0, 100.0, 200.0])
+    ap.add_argument("--rule", action=argparse.BooleanOptionalAction, default=True,
+                    help="the heads also read greedy's action (rule_block)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
@@ -190,7 +253,9 @@ def main() -> None:
     data_file = out / "data.npz"
     if data_file.exists():
         z = np.load(data_file)
-        data = {d: {k: z[f"{d}_{k}"] for k in ("x", "g", "m", "a")} for d in DECIDED}
+        data = {d: {k: z[f"{d}_{k}"] for k in COLS if f"{d}_{k}" in z} for d in DECIDED}
+        if args.rule and "r" not in data["ft"]:
+            raise SystemExit(f"rollout_distil: {data_file} has no rule block; use --no-rule")
         print(f"loaded {data_file}")
     else:
         data = collect(sc, args.seed, args.episodes, args.horizon, args.mc)
@@ -202,7 +267,7 @@ def main() -> None:
     for i, d in enumerate(DECIDED):
         c = data[d]
         n_rows = c["x"].shape[0] * c["x"].shape[1]
-        x = c["x"].reshape(n_rows, -1)
+        x = (np.concatenate([c["x"], c["r"]], axis=-1) if args.rule else c["x"]).reshape(n_rows, -1)
         g = c["g"].reshape(n_rows, -1)
         m = c["m"].reshape(n_rows, -1)
         heads[d] = AdvantageHead(x.shape[1], g.shape[1], seed=seeds.decision_seed(args.seed, d))
@@ -211,33 +276,22 @@ def main() -> None:
               f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
     torch.save({d: h.state_dict() for d, h in heads.items()}, out / "heads.pt")
     t_fit = time.perf_counter() - t0
-    n = args.eval_episodes
-    val = {m: float(np.mean(scores(sc, policy(Simulator(sc), heads, m, args.seed), VALIDATION_FIRST, n)))
-           for m in args.margins}  # fmt: skip
-    g_val = float(np.mean(scores(sc, Coordinator(Simulator(sc), dict(GUIDE_RULES), None,
-                                                  rng=seeds.rules_rng(args.seed)), VALIDATION_FIRST, n)))  # fmt: skip
-    best = max(val, key=val.get)
-    test = scores(sc, policy(Simulator(sc), heads, best, args.seed), 0, n)
-    greedy = scores(sc, Coordinator(Simulator(sc), dict(GUIDE_RULES), None,
-                                    rng=seeds.rules_rng(args.seed)), 0, n)  # fmt: skip
-    all_test = {m: float(np.mean(scores(sc, policy(Simulator(sc), heads, m, args.seed), 0, n)))
-                for m in args.margins}  # fmt: skip
     res = {
         "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,
         "horizon": args.horizon, "mc": args.mc, "wall_collect_s": t_collect,
-        "wall_fit_s": t_fit - t_collect, "wall_s": time.perf_counter() - t0,
-        "fit_mse": fit, "validation": {"greedy": g_val, **{str(m): v for m, v in val.items()}},
-        "margin": best, "test": test, "test_mean": float(np.mean(test)), "greedy": greedy,
-        "greedy_mean": float(np.mean(greedy)), "test_by_margin": {str(m): v for m, v in all_test.items()},
+        "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
+        "rule": args.rule,
+        **choose_and_test(sc, heads, args.margins, args.seed, args.eval_episodes, args.rule),
     }  # fmt: skip
+    res["wall_s"] = time.perf_counter() - t0
+    test, g, val, n = res["test"], res["greedy"], res["validation"], args.eval_episodes
     (out / "result.json").write_text(json.dumps(res, indent=1))
-    print(f"validation (episodes {VALIDATION_FIRST}-{VALIDATION_FIRST + n - 1}): greedy {g_val:.1f}, "
-          + ", ".join(f"m={m:g} {v:.1f}" for m, v in val.items()))  # fmt: skip
-    print(
-        f"test (episodes 0-{n - 1}), margin {best:g}: {mean_ci(test).fmt()}  "
-        f"greedy {mean_ci(greedy).fmt()}  ratio {np.mean(test) / np.mean(greedy):.3f}"
-    )
-    print("test by margin: " + ", ".join(f"m={m:g} {v:.1f}" for m, v in all_test.items()))
+    print(f"validation (episodes {VALIDATION_FIRST}-{VALIDATION_FIRST + n - 1}): "
+          + ", ".join(f"{m} {v:.1f}" for m, v in val.items()))  # fmt: skip
+    print(f"test (episodes 0-{n - 1}), margin {res['margin']:g}: {mean_ci(test).fmt()}  "
+          f"greedy {mean_ci(g).fmt()}  ratio {np.mean(test) / np.mean(g):.3f}")  # fmt: skip
+    by = res["test_by_margin"]
+    print("test by margin: " + ", ".join(f"{m} {v:.1f}" for m, v in by.items()))
     print(f"wall: collect {t_collect:.0f} s, total {res['wall_s']:.0f} s")
 
 

@@ -1,0 +1,102 @@
+"""scripts/rollout_distil.py: the collected gains line up with the masks and greedy's actions,
+the regression ignores masked actions, and the anchored policy at an unreachable margin is
+exactly greedy (same evaluation streams)."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+
+from rldc.algos.rollout import DECIDED
+from rldc.envs.features import FeatureEncoder
+from rldc.model.scenario import Scenario
+from rldc.sim.simulator import Simulator
+
+from .conftest import REPO
+
+SC = Scenario(M=2, N=4, K=60, W=900.0, T=4)
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location(
+        "rollout_distil", REPO / "scripts" / "rollout_distil.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_collected_gains_are_zero_at_greedy_and_masked_where_invalid() -> None:
+    mod = _script()
+    data = mod.collect(SC, seed=0, episodes=2, horizon=2, mc=2, log=False)
+    assert set(data) == set(DECIDED)
+    for d, c in data.items():
+        slots, agents = 2 * SC.T, (SC.M if d == "lt" else SC.N)
+        assert c["x"].shape[:2] == c["g"].shape[:2] == c["m"].shape[:2] == (slots, agents), d
+        assert c["a"].shape == (slots, agents)
+        at_base = np.take_along_axis(c["g"], c["a"][..., None], axis=-1)
+        assert (at_base == 0).all(), d
+        assert np.take_along_axis(c["m"], c["a"][..., None], axis=-1).all(), d  # greedy is valid
+        assert (c["g"][~c["m"]] == 0).all() and np.isfinite(c["g"]).all(), d
+    assert any((c["g"] != 0).any() for c in data.values())  # some change matters
+
+
+def test_fit_learns_the_valid_gains_and_ignores_masked_ones() -> None:
+    mod = _script()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2000, 5)).astype(np.float32)
+    g = (x[:, :3] * np.array([100.0, -50.0, 20.0])).astype(np.float32)
+    m = rng.random((2000, 3)) < 0.7
+    heads = []
+    for garbage in (0.0, 1e6):
+        h = mod.AdvantageHead(5, 3, hidden=32, seed=1)
+        tr, ho = h.fit(x, np.where(m, g, garbage).astype(np.float32), m, epochs=20, seed=2)
+        heads.append(h)
+    pred = [h.q_values(x, np.ones_like(m)) for h in heads]
+    err = ((pred[0] - g) ** 2)[m].mean()
+    assert err < 0.05 * (g**2)[m].mean(), err  # it learns
+    assert np.isfinite(tr) and np.isfinite(ho)
+    np.testing.assert_allclose(pred[1], pred[0], rtol=1e-5, atol=1e-3)  # masked targets: no say
+
+
+def test_policy_at_an_unreachable_margin_is_greedy() -> None:
+    mod = _script()
+    rng = np.random.default_rng(0)
+    heads = {}
+    enc = FeatureEncoder(Simulator(SC))
+    for d in DECIDED:
+        n_a = SC.action_counts[d]
+        n_in = enc.dims[d] + n_a + 1  # features, then the rule block
+        heads[d] = mod.AdvantageHead(n_in, n_a, hidden=8, seed=int(rng.integers(99)))
+    sim = Simulator(SC)
+    a = mod.scores(SC, mod.policy(sim, heads, 1e12, seed=3), 0, 2)
+    b = mod.scores(SC, mod.greedy(sim, seed=3), 0, 2)
+    assert a == b
+    c = mod.scores(SC, mod.policy(sim, heads, 0.0, seed=3), 0, 2)  # untrained heads: not greedy
+    assert c != b
+
+
+def test_rule_block_is_greedys_action_and_the_crowd_at_its_target() -> None:
+    mod = _script()
+    from rldc.algos.coordinator import GUIDE_RULES
+    from rldc.algos.rules import RULES
+    from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
+    from rldc.sim.tables import STEPS
+
+    sc = Scenario(M=2, N=8, K=200, W=900.0, T=4)
+    sim = Simulator(sc, batch_size=3, seed=0)
+    obs = sim.reset(seed=5)
+    lt = RULES["lt"]["greedy"](sim, obs, np.random.default_rng(0))
+    pobs = with_plan(obs, leader_next_cell(obs, np.zeros_like(lt), lt, sc.G))
+    r = mod.rule_block(sim, pobs, "ft")
+    a = RULES["ft"][GUIDE_RULES["ft"]](sim, pobs, np.random.default_rng(0))
+    assert r.shape == (3, 8, sc.action_counts["ft"] + 1)
+    np.testing.assert_array_equal(r[..., :-1].argmax(-1), a)
+    assert (r[..., :-1].sum(-1) == 1).all()
+    _, cell = planned_cells(pobs, sim.L)
+    for b in range(3):
+        tgt = [tuple(cell[b, i] + STEPS[a[b, i]]) for i in range(8)]
+        crowd = [sum(t == u for u in tgt) - 1 for t in tgt]
+        np.testing.assert_array_equal(r[b, :, -1], crowd)
+    assert (mod.rule_block(sim, obs, "dc")[..., -1] == 0).all()
