@@ -2,7 +2,7 @@
 # Regenerate the tables and learning curves of docs/comparison.md (issue 9): paper scale (5 seeds
 # for the best deep RLDC, 3 for the other learners), large and xlarge. About 75 minutes of wall
 # time on 2 cores; each stage skips finished jobs when re-run (sweep re-run). Usage:
-#   bash scripts/comparison.sh [paper|large|xlarge|anchor|headroom|tables]   (default: all, in that order)
+#   bash scripts/comparison.sh [paper|large|xlarge|anchor|headroom|distil|tables]   (default: all, in that order)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 EVAL="eval.episodes=10 hydra/launcher=joblib hydra.launcher.n_jobs=2 progress=off"
@@ -38,6 +38,19 @@ if [[ $stage == all || $stage == headroom ]]; then
   python scripts/rollout_headroom.py --episodes 10 > docs/figures/rollout_headroom_paper.txt &
   python scripts/rollout_headroom.py --episodes 10 --mc 8 > docs/figures/rollout_headroom_paper_mc8.txt
   wait
+  for pop in estimated unknown; do
+    python scripts/rollout_headroom.py --episodes 10 --popularity $pop > docs/figures/rollout_headroom_paper_$pop.txt &
+  done
+  wait
+  python scripts/rollout_headroom.py --episodes 10 --mc 8 --popularity estimated > docs/figures/rollout_headroom_paper_mc8_estimated.txt
+fi
+if [[ $stage == all || $stage == distil ]]; then
+  # Approximate policy iteration with rollouts (about 15 minutes a run on one core).
+  export OMP_NUM_THREADS=1
+  python scripts/rollout_distil.py --seed 0 --no-rule --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil_norule/s0 &
+  python scripts/rollout_distil.py --seed 1 --no-rule --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil_norule/s1
+  wait
+  python scripts/rollout_distil.py --seed 0 --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil/s0
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps

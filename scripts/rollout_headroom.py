@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
-from rldc.algos.rollout import DECIDED, RolloutPlanner
+from rldc.algos.rollout import DECIDED, POPULARITY, RolloutPlanner
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.model.scenario import Scenario
@@ -41,8 +41,9 @@ SLOT_ROWS = ("captured", "computed_tasks", "delegated_tasks", "overflow_tasks", 
 
 
 def episode(
-    sc: Scenario, i: int, rollout: bool, horizon: int, mc: int, roles: RoleMeans
-) -> tuple[float, dict]:
+    sc: Scenario, i: int, rollout: bool, horizon: int, mc: int, roles: RoleMeans,
+    popularity: str = "known", decisions: tuple[str, ...] = DECIDED,
+) -> tuple[float, dict]:  # fmt: skip
     """Evaluation episode ``i`` under the heuristic, or its rollout improvement; adds every slot
     record to ``roles``. Returns the episode's mean E^effi and the changes per decision."""
     sim = Simulator(sc, batch_size=1, seed=0)
@@ -50,14 +51,17 @@ def episode(
     rng = np.random.default_rng()
     rng.bit_generator.state = seeds.eval_stream_state(i, 0)  # the rules' evaluation stream
     greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=rng)
-    planner = RolloutPlanner(sim, greedy, horizon, mc) if rollout else None
+    planner = (
+        RolloutPlanner(sim, greedy, horizon, mc, popularity=popularity, decisions=decisions)
+        if rollout else None
+    )  # fmt: skip
     ee, changed = [], dict.fromkeys(DECIDED, 0)
     for _ in range(sc.T):
         actions, _ = greedy.act(obs, 0.0)
         if planner is not None:
             actions, ch, _ = planner.improve(sim, obs, actions)
             for d in ch:
-                changed[d] += ch[d]
+                changed[d] += ch[d]  # decisions not planned stay at 0
         rec = sim.step(actions)
         roles.add(rec)
         ee.append(float(rec["ee"][0]))
@@ -72,6 +76,10 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=8)
     ap.add_argument("--mc", type=int, default=4)
     ap.add_argument("--T", type=int, default=100)
+    ap.add_argument("--popularity", choices=POPULARITY, default="known",
+                    help="the ranking the futures start from (RolloutPlanner)")  # fmt: skip
+    ap.add_argument("--decisions", nargs="+", choices=DECIDED, default=list(DECIDED),
+                    help="the decisions the planner may change")  # fmt: skip
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
     if args.episodes < 1 or args.horizon < 1 or args.mc < 2 or args.first < 0:
@@ -84,7 +92,8 @@ def main() -> None:
     for i in range(args.first, args.first + args.episodes):
         t0 = time.perf_counter()
         g.append(episode(sc, i, False, args.horizon, args.mc, roles["greedy"])[0])
-        v, ch = episode(sc, i, True, args.horizon, args.mc, roles["rollout"])
+        v, ch = episode(sc, i, True, args.horizon, args.mc, roles["rollout"], args.popularity,
+                        tuple(args.decisions))  # fmt: skip
         r.append(v)
         for d in ch:
             total[d] += ch[d]
@@ -93,7 +102,7 @@ def main() -> None:
     n = args.episodes
     last = args.first + n - 1
     print(f"\n| policy (eval episodes {args.first}-{last}, T = {args.T}, horizon {args.horizon}, "
-          f"mc {args.mc}) "
+          f"mc {args.mc}, popularity {args.popularity}) "
           "| E^effi (bit/J) |\n|---|---|")  # fmt: skip
     print(f"| greedy heuristic | {mean_ci(g).fmt()} |")
     print(f"| rollout improvement of greedy | {mean_ci(r).fmt()} |")

@@ -153,3 +153,20 @@ def test_headroom_script_runs_an_episode() -> None:
     roles = RoleMeans(SC)
     ee, changed = mod.episode(SC, 0, True, horizon=2, mc=2, roles=roles)
     assert np.isfinite(ee) and ee > 0 and set(changed) == set(DECIDED)
+
+
+def test_the_futures_ranking_is_hidden_estimated_or_drawn() -> None:
+    sim, greedy, obs, actions = _setup()
+    rng = np.random.default_rng(0)
+    known = RolloutPlanner(sim, greedy, popularity="known")._ranking(sim, rng)
+    np.testing.assert_array_equal(known, sim.popularity[0])
+    est = RolloutPlanner(sim, greedy, popularity="estimated")._ranking(sim, rng)
+    req = sim.slot_record["requests"][0]
+    counts = np.bincount(req[req >= 0], minlength=SC.C)
+    assert sorted(est) == list(range(SC.C))
+    assert (np.diff(counts[est]) <= 0).all()  # most requested type first
+    drawn = [RolloutPlanner(sim, greedy, popularity="unknown")._ranking(sim, rng) for _ in range(3)]
+    assert all(sorted(d) == list(range(SC.C)) for d in drawn)
+    assert not all(np.array_equal(drawn[0], d) for d in drawn[1:])
+    with pytest.raises(ValueError, match="popularity='hidden'"):
+        RolloutPlanner(sim, greedy, popularity="hidden")

@@ -11,10 +11,17 @@ paper's objective (P1) restricted to the horizon.
 
 The futures are drawn by the planner, never read from the real environment: ``mc`` request
 sequences (each device requests with probability p_request a Zipf-ranked type; the ranking is
-re-drawn every ``shift_every`` slots, as in the simulator) from ``default_rng([seed, t, j])``,
-shared by all candidates (common random numbers), so a candidate's gain over the base action is
-paired future by future; so are the base policy's tie-breaks in the rollouts (its uniform draws
-are drawn per future and repeated for every candidate, :class:`CommonDraws`).
+re-drawn every ``shift_every`` slots, as in the simulator) from ``default_rng([seed, t, j])``.
+The ranking in force now is the simulator's hidden one with ``popularity="known"`` (the
+default: the planner then knows more than any policy's observation holds), the types ranked by
+last slot's request counts with ``"estimated"`` (what the AP rule also reads), or a uniformly
+drawn one per future with ``"unknown"``. With the last two the planner reads only what a
+policy could (devices, positions, batteries, placements, last slot's requests), except that it
+computes the channels from the devices' exact positions, where an observation holds counts per
+cell. The futures are shared by all candidates (common random numbers), so a candidate's gain
+over the base action is paired future by future; so are the base policy's tie-breaks in the
+rollouts (its uniform draws are drawn per future and repeated for every candidate,
+:class:`CommonDraws`).
 
 ER and AP are not changed: a return's cost (the swarm's lost slots, the recharge) lies beyond any
 short horizon, so short rollouts would send leaders home for the cheap slot.
@@ -37,6 +44,8 @@ from rldc.sim.simulator import Simulator
 
 #: The decisions a rollout may change (ER and AP keep the base policy's choice).
 DECIDED = ("lt", "dc", "ft", "td")
+#: What the planner's futures take as the task-type ranking in force now (module docstring).
+POPULARITY = ("known", "estimated", "unknown")
 #: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
 #: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
 STATE = ("leader_cell", "follower_off", "leader_of", "energy", "placement_L", "omega_L",
@@ -93,7 +102,7 @@ class RolloutPlanner:
 
     def __init__(
         self, sim: Simulator, base_policy: Coordinator, horizon: int = 8, mc: int = 4,
-        seed: int = 7, decisions: tuple[str, ...] = DECIDED,
+        seed: int = 7, decisions: tuple[str, ...] = DECIDED, popularity: str = "known",
     ) -> None:  # fmt: skip
         if sim.B != 1:
             raise ValueError(f"RolloutPlanner plans for one environment, got batch_size={sim.B}")
@@ -103,6 +112,9 @@ class RolloutPlanner:
             raise ValueError(f"horizon={horizon!r}: must be an integer >= 1")
         if not isinstance(mc, int) or mc < 2:
             raise ValueError(f"mc={mc!r}: must be an integer >= 2 (a paired SE needs two)")
+        if popularity not in POPULARITY:
+            raise ValueError(f"popularity={popularity!r}: must be one of {list(POPULARITY)}")
+        self.popularity = popularity
         bad = sorted(set(decisions) - set(DECIDED))
         if bad:
             raise ValueError(f"decisions {bad}: a rollout may change only {list(DECIDED)}")
@@ -125,8 +137,8 @@ class RolloutPlanner:
         pop = np.empty((self.mc, H, C), dtype=np.int64)
         for j in range(self.mc):  # mc is small; each future is vectorised over devices
             rng = np.random.default_rng([self.seed, t, j])
-            rank = sim.popularity[0]
             u = rng.random((H, 2, K))
+            rank = self._ranking(sim, rng)
             for h in range(H):
                 typ = rank[self._cdf.searchsorted(u[h, 1], side="right")]
                 req[j, h] = np.where(u[h, 0] < sc.p_request, typ, -1)
@@ -134,6 +146,17 @@ class RolloutPlanner:
                     rank = np.argsort(rng.random(C))
                 pop[j, h] = rank
         return req, pop
+
+    def _ranking(self, sim: Simulator, rng: np.random.Generator) -> NDArray[np.int64]:
+        """The ranking (rank -> type) a future starts from (``popularity``)."""
+        C = sim.C
+        if self.popularity == "known":
+            return sim.popularity[0]
+        req = sim.slot_record.get("requests") if sim.slot_record else None
+        if self.popularity == "unknown" or req is None:
+            return np.argsort(rng.random(C))
+        counts = np.bincount(req[0][req[0] >= 0], minlength=C)
+        return np.lexsort((rng.random(C), -counts))  # most requested first, ties at random
 
     # ----------------------------------------------------------- candidates
     def _candidates(self, obs: dict, base: dict) -> tuple[dict, list]:
