@@ -176,11 +176,11 @@ def policy(
         enc = encs.setdefault(id(s), FeatureEncoder(s))
         out = enc(obs, role)
         if rule:
-            out = {d: np.concatenate([x, rule_block(s, obs, d)], axis=-1) if d in DECIDED else x
+            out = {d: np.concatenate([x, rule_block(s, obs, d)], axis=-1) if d in heads else x
                    for d, x in out.items()}  # fmt: skip
         return out
 
-    sources = {**GUIDE_RULES, **dict.fromkeys(DECIDED, "learn")}
+    sources = {**GUIDE_RULES, **dict.fromkeys(heads, "learn")}  # the rest: greedy's rules
     return Coordinator(
         sim, sources, lambda d, s: heads[d.name], rng=seeds.rules_rng(seed),
         state_fn=state_fn, anchor=margin,
@@ -224,6 +224,17 @@ def choose_and_test(
     }
 
 
+def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
+    """A collected ``data.npz`` (:func:`collect`'s columns per decision)."""
+    if not path.exists():
+        raise SystemExit(f"rollout_distil: no collected data at {path}")
+    z = np.load(path)
+    data = {d: {k: z[f"{d}_{k}"] for k in COLS if f"{d}_{k}" in z} for d in DECIDED}
+    if rule and "r" not in data["ft"]:
+        raise SystemExit(f"rollout_distil: {path} has no rule block; use --no-rule")
+    return data
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
@@ -235,12 +246,17 @@ def main() -> None:
     ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 25.0, 50.0, 100.0, 200.0])
     ap.add_argument("--rule", action=argparse.BooleanOptionalAction, default=True,
                     help="the heads also read greedy's action (rule_block)")  # fmt: skip
+    ap.add_argument("--hidden", type=int, default=128, help="width of the heads' 2 layers")
+    ap.add_argument("--learn", nargs="+", choices=DECIDED, default=list(DECIDED),
+                    help="the decisions the heads act on (the others follow greedy)")  # fmt: skip
+    ap.add_argument("--pool", type=Path, nargs="*", default=[],
+                    help="more run directories whose data.npz is added to the fit")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
-    if args.episodes < 2 or args.horizon < 1 or args.mc < 2 or args.epochs < 1:
+    if args.episodes < 2 or args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
         raise SystemExit(
-            "rollout_distil: --episodes >= 2, --horizon >= 1, --mc >= 2, --epochs >= 1"
+            "rollout_distil: --episodes >= 2, --horizon >= 1, --mc >= 2, --epochs, --hidden >= 1"
         )
     if any(m < 0 for m in args.margins):
         raise SystemExit("rollout_distil: --margins must be >= 0")
@@ -252,25 +268,28 @@ def main() -> None:
     t0 = time.perf_counter()
     data_file = out / "data.npz"
     if data_file.exists():
-        z = np.load(data_file)
-        data = {d: {k: z[f"{d}_{k}"] for k in COLS if f"{d}_{k}" in z} for d in DECIDED}
-        if args.rule and "r" not in data["ft"]:
-            raise SystemExit(f"rollout_distil: {data_file} has no rule block; use --no-rule")
+        data = load_data(data_file, args.rule)
         print(f"loaded {data_file}")
     else:
         data = collect(sc, args.seed, args.episodes, args.horizon, args.mc)
         tmp = out / "data.tmp.npz"
         np.savez_compressed(tmp, **{f"{d}_{k}": v for d, c in data.items() for k, v in c.items()})
         tmp.replace(data_file)
+    for extra in args.pool:  # more collected runs, appended before this one's rows
+        more = load_data(extra / "data.npz", args.rule)
+        data = {d: {k: np.concatenate([more[d][k], v]) for k, v in c.items() if k in more[d]}
+                for d, c in data.items()}  # fmt: skip
     t_collect = time.perf_counter() - t0
     heads, fit = {}, {}
-    for i, d in enumerate(DECIDED):
+    for i, d in enumerate(args.learn):
         c = data[d]
         n_rows = c["x"].shape[0] * c["x"].shape[1]
         x = (np.concatenate([c["x"], c["r"]], axis=-1) if args.rule else c["x"]).reshape(n_rows, -1)
         g = c["g"].reshape(n_rows, -1)
         m = c["m"].reshape(n_rows, -1)
-        heads[d] = AdvantageHead(x.shape[1], g.shape[1], seed=seeds.decision_seed(args.seed, d))
+        heads[d] = AdvantageHead(
+            x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d)
+        )
         fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i)
         print(f"fit {d}: rows {n_rows}, mse train {fit[d][0]:.0f} held-out {fit[d][1]:.0f} "
               f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
@@ -280,7 +299,8 @@ def main() -> None:
         "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,
         "horizon": args.horizon, "mc": args.mc, "wall_collect_s": t_collect,
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
-        "rule": args.rule,
+        "rule": args.rule, "hidden": args.hidden, "learn": args.learn,
+        "pool": [str(p) for p in args.pool],
         **choose_and_test(sc, heads, args.margins, args.seed, args.eval_episodes, args.rule),
     }  # fmt: skip
     res["wall_s"] = time.perf_counter() - t0
