@@ -100,3 +100,23 @@ def test_rule_block_is_greedys_action_and_the_crowd_at_its_target() -> None:
         crowd = [sum(t == u for u in tgt) - 1 for t in tgt]
         np.testing.assert_array_equal(r[b, :, -1], crowd)
     assert (mod.rule_block(sim, obs, "dc")[..., -1] == 0).all()
+
+
+def test_followers_features_are_taken_with_their_leaders_planned_moves() -> None:
+    from rldc.algos.coordinator import GUIDE_RULES, Coordinator
+    from rldc.run import seeds
+    from rldc.sim.plan import leader_next_cell, with_plan
+
+    mod = _script()
+    data = mod.collect(SC, seed=4, episodes=1, horizon=1, mc=2, log=False)
+    sim = Simulator(SC, batch_size=1, seed=0)
+    obs = sim.reset(seed=seeds.train_seed(4, 0))
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(4))
+    base, _ = greedy.act(obs, 0.0)
+    enc = FeatureEncoder(sim)
+    pobs = with_plan(obs, leader_next_cell(obs, base["er"], base["lt"], SC.G))
+    np.testing.assert_array_equal(data["ft"]["x"][0], enc(pobs, "follower")["ft"][0])
+    np.testing.assert_array_equal(data["dc"]["x"][0], enc(pobs, "follower")["dc"][0])
+    np.testing.assert_array_equal(data["lt"]["x"][0], enc(obs, "leader")["lt"][0])
+    np.testing.assert_array_equal(data["lt"]["a"][0], base["lt"][0])
+    assert not np.array_equal(data["ft"]["x"][0], enc(obs, "follower")["ft"][0])  # no plan
