@@ -53,7 +53,7 @@ from rldc.run.experiment import evaluate
 from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
 from rldc.sim.simulator import STEPS, Simulator
 
-COLS = ("x", "r", "g", "m", "a")  # features, rule block, gains, mask, greedy's action
+COLS = ("x", "r", "g", "s", "m", "a")  # features, rule block, gains, their SEs, mask, greedy
 VALIDATION_FIRST = 100  # evaluation episodes 100.. choose the margin; 0..9 report
 
 
@@ -94,6 +94,7 @@ def collect(
                 data[d]["x"].append(feats[d][0])
                 data[d]["r"].append(rule_block(sim, obs if d == "lt" else pobs, d)[0])
                 data[d]["g"].append(np.nan_to_num(g.mean[d], nan=0.0).astype(np.float32))
+                data[d]["s"].append(np.nan_to_num(g.se[d], nan=0.0).astype(np.float32))
                 data[d]["m"].append(obs[f"mask_{d}"][0])
                 data[d]["a"].append(g.base[d])
             sim.step(actions)
