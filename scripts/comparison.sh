@@ -42,7 +42,12 @@ if [[ $stage == all || $stage == headroom ]]; then
     python scripts/rollout_headroom.py --episodes 10 --popularity $pop > docs/figures/rollout_headroom_paper_$pop.txt &
   done
   wait
-  python scripts/rollout_headroom.py --episodes 10 --mc 8 --popularity estimated > docs/figures/rollout_headroom_paper_mc8_estimated.txt
+  python scripts/rollout_headroom.py --episodes 10 --mc 8 --popularity estimated > docs/figures/rollout_headroom_paper_mc8_estimated.txt &
+  python scripts/rollout_headroom.py --episodes 10 --horizon 4 > docs/figures/rollout_headroom_paper_h4.txt
+  wait
+  python scripts/rollout_headroom.py --episodes 10 --horizon 16 > docs/figures/rollout_headroom_paper_h16.txt &
+  python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
+  wait
 fi
 if [[ $stage == all || $stage == distil ]]; then
   # Approximate policy iteration with rollouts (about 15 minutes a run on one core).
