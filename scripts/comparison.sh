@@ -33,7 +33,8 @@ if [[ $stage == all || $stage == anchor ]]; then
   done
 fi
 if [[ $stage == all || $stage == headroom ]]; then
-  # The rollout planner over greedy (10-30 s an episode on one core at the paper scale).
+  # The rollout planner over greedy (10-50 s an episode on one core at the paper scale;
+  # 8-9 minutes an episode at env=large with LT and FT only).
   export OMP_NUM_THREADS=1
   python scripts/rollout_headroom.py --episodes 10 > docs/figures/rollout_headroom_paper.txt &
   python scripts/rollout_headroom.py --episodes 10 --mc 8 > docs/figures/rollout_headroom_paper_mc8.txt
@@ -46,8 +47,9 @@ if [[ $stage == all || $stage == headroom ]]; then
   python scripts/rollout_headroom.py --episodes 10 --horizon 4 > docs/figures/rollout_headroom_paper_h4.txt
   wait
   python scripts/rollout_headroom.py --episodes 10 --horizon 16 > docs/figures/rollout_headroom_paper_h16.txt &
-  python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
+  python scripts/rollout_headroom.py --episodes 10 --mc 8 --horizon 16 > docs/figures/rollout_headroom_paper_mc8_h16.txt
   wait
+  python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
 fi
 if [[ $stage == all || $stage == distil ]]; then
   # Approximate policy iteration with rollouts (about 15 minutes a run on one core).
@@ -55,7 +57,13 @@ if [[ $stage == all || $stage == distil ]]; then
   python scripts/rollout_distil.py --seed 0 --no-rule --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil_norule/s0 &
   python scripts/rollout_distil.py --seed 1 --no-rule --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil_norule/s1
   wait
-  python scripts/rollout_distil.py --seed 0 --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil/s0
+  python scripts/rollout_distil.py --seed 0 --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil/s0 &
+  python scripts/rollout_distil.py --seed 2 --mc 8 --margins 0 25 50 100 200 400 --episodes 40 --out runs/distil_mc8/s2
+  wait
+  python scripts/rollout_distil.py --seed 3 --mc 8 --margins 0 25 50 100 200 400 --episodes 40 --out runs/distil_mc8/s3
+  mkdir -p runs/distil_pool/ft64 && cp runs/distil_norule/s1/data.npz runs/distil_pool/ft64/
+  python scripts/rollout_distil.py --seed 0 --no-rule --hidden 64 --epochs 5 --learn ft --pool runs/distil_norule/s0 \
+    --margins 25 50 100 200 --out runs/distil_pool/ft64
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
