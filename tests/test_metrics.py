@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
@@ -13,7 +12,7 @@ from rldc.model.scenario import Scenario
 from rldc.run.experiment import evaluate_run, train
 from rldc.run.metrics import ROLE_ROWS, RoleMeans, decomposition_markdown, role_decomposition
 
-from .conftest import REPO
+from .conftest import load_script
 
 KAPPA = 10e6
 ADDITIVE = [k for k in ROLE_ROWS if k not in ("requests", "drop_unserved", "delegated_tasks")]
@@ -106,10 +105,7 @@ def test_flat_every_uav_splits_capture_not_drops():
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("decompose", REPO / "scripts" / "decompose.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("decompose")
 
 
 def test_decompose_a_run_and_a_fixed_policy(make_cfg, tmp_path: Path, capsys):

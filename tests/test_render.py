@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import matplotlib
 import numpy as np
 import pytest
@@ -16,16 +13,11 @@ from rldc.envs.render import render_frame
 from rldc.model.scenario import Scenario
 from rldc.sim.simulator import Simulator
 
-ROOT = Path(__file__).resolve().parents[1]
+from .conftest import load_script
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "render_episode", ROOT / "scripts" / "render_episode.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("render_episode")
 
 
 def _check_image(img: np.ndarray) -> None:

@@ -5,7 +5,6 @@ proposes only valid changes of the decided decisions; scripts/rollout_headroom.p
 from __future__ import annotations
 
 import copy
-import importlib.util
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from rldc.model.scenario import Scenario
 from rldc.run.metrics import RoleMeans
 from rldc.sim.simulator import Simulator
 
-from .conftest import REPO
+from .conftest import load_script
 
 SC = Scenario(M=2, N=4, K=60, W=900.0, T=6)
 
@@ -145,11 +144,7 @@ def test_planner_refuses_bad_settings() -> None:
 
 
 def test_headroom_script_runs_an_episode() -> None:
-    spec = importlib.util.spec_from_file_location(
-        "rollout_headroom", REPO / "scripts" / "rollout_headroom.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("rollout_headroom")
     roles = RoleMeans(SC)
     ee, changed = mod.episode(SC, 0, True, horizon=2, mc=2, roles=roles)
     assert np.isfinite(ee) and ee > 0 and set(changed) == set(DECIDED)

@@ -4,27 +4,25 @@ exactly greedy (same evaluation streams)."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 
+from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED
+from rldc.algos.rules import RULES
 from rldc.envs.features import FeatureEncoder
 from rldc.model.scenario import Scenario
+from rldc.run import seeds
+from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
 from rldc.sim.simulator import Simulator
+from rldc.sim.tables import STEPS
 
-from .conftest import REPO
+from .conftest import load_script
 
 SC = Scenario(M=2, N=4, K=60, W=900.0, T=4)
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "rollout_distil", REPO / "scripts" / "rollout_distil.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("rollout_distil")
 
 
 def test_collected_gains_are_zero_at_greedy_and_masked_where_invalid() -> None:
@@ -79,10 +77,6 @@ def test_policy_at_an_unreachable_margin_is_greedy() -> None:
 
 def test_rule_block_is_greedys_action_and_the_crowd_at_its_target() -> None:
     mod = _script()
-    from rldc.algos.coordinator import GUIDE_RULES
-    from rldc.algos.rules import RULES
-    from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
-    from rldc.sim.tables import STEPS
 
     sc = Scenario(M=2, N=8, K=200, W=900.0, T=4)
     sim = Simulator(sc, batch_size=3, seed=0)
@@ -103,9 +97,6 @@ def test_rule_block_is_greedys_action_and_the_crowd_at_its_target() -> None:
 
 
 def test_followers_features_are_taken_with_their_leaders_planned_moves() -> None:
-    from rldc.algos.coordinator import GUIDE_RULES, Coordinator
-    from rldc.run import seeds
-    from rldc.sim.plan import leader_next_cell, with_plan
 
     mod = _script()
     data = mod.collect(SC, seed=4, episodes=1, horizon=1, mc=2, log=False)

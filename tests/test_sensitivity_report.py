@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,18 +12,11 @@ import pytest
 from rldc.analysis.stats import t975
 from rldc.analysis.sweeps import load_runs
 
-REPO = Path(__file__).resolve().parent.parent
+from .conftest import load_script
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location(
-        "sensitivity", REPO / "scripts" / "sensitivity.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    sys.modules["sensitivity"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("sensitivity")
 
 
 S = _script()
