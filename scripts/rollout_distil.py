@@ -171,11 +171,13 @@ def policy(
 ) -> Coordinator:
     """Anchored acting over greedy with the learned advantages (margin 0: their argmax);
     ``rule``: the heads read the rule block (:func:`rule_block`) after the features."""
-    encs: dict[int, FeatureEncoder] = {}
+    encs: dict[int, tuple[Simulator, FeatureEncoder]] = {}
 
     def state_fn(obs, s, role=None):
-        enc = encs.setdefault(id(s), FeatureEncoder(s))
-        out = enc(obs, role)
+        hit = encs.get(id(s))
+        if hit is None or hit[0] is not s:  # one encoder per simulator, built once
+            hit = encs[id(s)] = (s, FeatureEncoder(s))
+        out = hit[1](obs, role)
         if rule:
             out = {d: np.concatenate([x, rule_block(s, obs, d)], axis=-1) if d in heads else x
                    for d, x in out.items()}  # fmt: skip

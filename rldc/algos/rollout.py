@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.coordinator import Coordinator
+from rldc.sim import demand
 from rldc.sim.simulator import Simulator
 
 #: The decisions a rollout may change (ER and AP keep the base policy's choice).
@@ -125,8 +126,6 @@ class RolloutPlanner:
         self.n_cand = 1 + sum(k * (a - 1) for k, a in self.width.values())
         self.batch = Simulator(sim.sc, batch_size=self.n_cand * mc, seed=0)
         self.policy = base_policy.on(self.batch)
-        # Zipf inverse CDF of the simulator (same cdf: same scenario)
-        self._cdf = sim.zipf_cdf
 
     # -------------------------------------------------------------- futures
     def _futures(self, sim: Simulator, H: int) -> tuple[NDArray, NDArray]:
@@ -140,7 +139,7 @@ class RolloutPlanner:
             u = rng.random((H, 2, K))
             rank = self._ranking(sim, rng)
             for h in range(H):
-                typ = rank[self._cdf.searchsorted(u[h, 1], side="right")]
+                typ = rank[demand.zipf_rank(sim.zipf_cdf, sim._zipf_bins, u[h, 1])]
                 req[j, h] = np.where(u[h, 0] < sc.p_request, typ, -1)
                 if (t + h + 1) % sc.shift_every == 0:
                     rank = np.argsort(rng.random(C))
@@ -226,9 +225,8 @@ class RolloutPlanner:
         out = {k: v.copy() for k, v in base.items()}
         changed = {}
         for d in self.decisions:
-            m = g.mean[d]
-            ok = np.nan_to_num(m, nan=-np.inf)
-            ok = np.where((m > 0.0) & (m > 2.0 * g.se[d]), ok, -np.inf)
+            m = g.mean[d]  # NaN (masked) fails both comparisons
+            ok = np.where((m > 0.0) & (m > 2.0 * g.se[d]), m, -np.inf)
             best = ok.argmax(axis=1)
             take = np.isfinite(ok.max(axis=1))
             out[d][0] = np.where(take, best, base[d][0])
