@@ -72,15 +72,17 @@ def rule_block(sim: Simulator, obs: dict, d: str) -> np.ndarray:
 
 
 def collect(
-    sc: Scenario, seed: int, episodes: int, horizon: int, mc: int, log: bool = True
-) -> dict[str, dict[str, np.ndarray]]:
-    """Features, gains, masks and greedy actions of every decided agent-slot (module step 1)."""
+    sc: Scenario, seed: int, episodes: int, horizon: int, mc: int, log: bool = True,
+    plan: tuple[str, ...] = DECIDED,
+) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
+    """Features, gains, masks and greedy actions of every agent-slot of the decisions in
+    ``plan`` (module step 1); the planner changes only those (the others follow greedy)."""
     sim = Simulator(sc, batch_size=1, seed=0)
     greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(seed))
-    planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed)
+    planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed, decisions=plan)
     enc = FeatureEncoder(sim)
     side = sim.Gc if sc.flat else sc.G
-    data: dict[str, dict[str, list]] = {d: {k: [] for k in COLS} for d in DECIDED}
+    data: dict[str, dict[str, list]] = {d: {k: [] for k in COLS} for d in plan}
     for e in range(episodes):
         t0 = time.perf_counter()
         obs = sim.reset(seed=seeds.train_seed(seed, e))
@@ -90,7 +92,7 @@ def collect(
             pobs = with_plan(obs, leader_next_cell(obs, base["er"], base["lt"], side))
             feats = {**enc(obs, "leader"), **enc(pobs, "follower")}
             actions, _, g = planner.improve(sim, obs, base)
-            for d in DECIDED:
+            for d in plan:
                 data[d]["x"].append(feats[d][0])
                 data[d]["r"].append(rule_block(sim, obs if d == "lt" else pobs, d)[0])
                 data[d]["g"].append(np.nan_to_num(g.mean[d], nan=0.0).astype(np.float32))
@@ -233,7 +235,8 @@ def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
         raise SystemExit(f"rollout_distil: no collected data at {path}")
     z = np.load(path)
     data = {d: {k: z[f"{d}_{k}"] for k in COLS if f"{d}_{k}" in z} for d in DECIDED}
-    if rule and "r" not in data["ft"]:
+    data = {d: c for d, c in data.items() if c}  # the decisions collected (``--plan``)
+    if rule and any("r" not in c for c in data.values()):
         raise SystemExit(f"rollout_distil: {path} has no rule block; use --no-rule")
     return data
 
@@ -250,8 +253,11 @@ def main() -> None:
     ap.add_argument("--rule", action=argparse.BooleanOptionalAction, default=True,
                     help="the heads also read greedy's action (rule_block)")  # fmt: skip
     ap.add_argument("--hidden", type=int, default=128, help="width of the heads' 2 layers")
-    ap.add_argument("--learn", nargs="+", choices=DECIDED, default=list(DECIDED),
-                    help="the decisions the heads act on (the others follow greedy)")  # fmt: skip
+    ap.add_argument("--plan", nargs="+", choices=DECIDED, default=list(DECIDED),
+                    help="the decisions the collecting planner changes and labels")  # fmt: skip
+    ap.add_argument("--learn", nargs="+", choices=DECIDED, default=None,
+                    help="the decisions the heads act on (default: --plan; the others follow "
+                    "greedy)")  # fmt: skip
     ap.add_argument("--pool", type=Path, nargs="*", default=[],
                     help="more run directories whose data.npz is added to the fit")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
@@ -263,6 +269,9 @@ def main() -> None:
         )
     if any(m < 0 for m in args.margins):
         raise SystemExit("rollout_distil: --margins must be >= 0")
+    args.learn = args.learn or list(args.plan)
+    if not set(args.learn) <= set(args.plan):
+        raise SystemExit(f"rollout_distil: --learn {args.learn} must be among --plan {args.plan}")
     torch.set_num_threads(1)
     over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
     sc = Scenario(**over)
@@ -274,7 +283,7 @@ def main() -> None:
         data = load_data(data_file, args.rule)
         print(f"loaded {data_file}")
     else:
-        data = collect(sc, args.seed, args.episodes, args.horizon, args.mc)
+        data = collect(sc, args.seed, args.episodes, args.horizon, args.mc, plan=tuple(args.plan))
         tmp = out / "data.tmp.npz"
         np.savez_compressed(tmp, **{f"{d}_{k}": v for d, c in data.items() for k, v in c.items()})
         tmp.replace(data_file)
@@ -284,6 +293,9 @@ def main() -> None:
                 for d, c in data.items()}  # fmt: skip
     t_collect = time.perf_counter() - t0
     heads, fit = {}, {}
+    missing = sorted(set(args.learn) - set(data))
+    if missing:
+        raise SystemExit(f"rollout_distil: {data_file} holds no gains of {missing} (see --plan)")
     for i, d in enumerate(args.learn):
         c = data[d]
         n_rows = c["x"].shape[0] * c["x"].shape[1]
@@ -300,7 +312,7 @@ def main() -> None:
     t_fit = time.perf_counter() - t0
     res = {
         "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,
-        "horizon": args.horizon, "mc": args.mc, "wall_collect_s": t_collect,
+        "horizon": args.horizon, "mc": args.mc, "plan": args.plan, "wall_collect_s": t_collect,
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
         "rule": args.rule, "hidden": args.hidden, "learn": args.learn,
         "pool": [str(p) for p in args.pool],

@@ -111,3 +111,13 @@ def test_followers_features_are_taken_with_their_leaders_planned_moves() -> None
     np.testing.assert_array_equal(data["lt"]["x"][0], enc(obs, "leader")["lt"][0])
     np.testing.assert_array_equal(data["lt"]["a"][0], base["lt"][0])
     assert not np.array_equal(data["ft"]["x"][0], enc(obs, "follower")["ft"][0])  # no plan
+
+
+def test_collect_with_a_plan_labels_only_the_planned_decision() -> None:
+    mod = _script()
+    data = mod.collect(SC, seed=0, episodes=2, horizon=2, mc=2, log=False, plan=("lt",))
+    assert set(data) == {"lt"}
+    c = data["lt"]
+    assert c["g"].shape == (2 * SC.T, SC.M, SC.action_counts["lt"])
+    assert (np.take_along_axis(c["g"], c["a"][..., None], axis=-1) == 0).all()
+    assert (c["g"] != 0).any()
