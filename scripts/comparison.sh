@@ -49,6 +49,9 @@ if [[ $stage == all || $stage == headroom ]]; then
   python scripts/rollout_headroom.py --episodes 10 --horizon 16 > docs/figures/rollout_headroom_paper_h16.txt &
   python scripts/rollout_headroom.py --episodes 10 --mc 8 --horizon 16 > docs/figures/rollout_headroom_paper_mc8_h16.txt
   wait
+  for d in dc ft lt; do  # one decision at a time: which decision holds the headroom (1-2 minutes each)
+    python scripts/rollout_headroom.py --episodes 10 --mc 8 --decisions $d > docs/figures/rollout_headroom_paper_mc8_$d.txt
+  done
   python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
 fi
 if [[ $stage == all || $stage == distil ]]; then
@@ -64,6 +67,10 @@ if [[ $stage == all || $stage == distil ]]; then
   mkdir -p runs/distil_pool/ft64 && cp runs/distil_norule/s1/data.npz runs/distil_pool/ft64/
   python scripts/rollout_distil.py --seed 0 --no-rule --hidden 64 --epochs 5 --learn ft --pool runs/distil_norule/s0 \
     --margins 25 50 100 200 --out runs/distil_pool/ft64
+  # One decision at a time, with more futures per label (LT alone: 10 candidates; DC alone: 19).
+  python scripts/rollout_distil.py --seed 40 --plan lt --mc 32 --episodes 240 --margins 0 25 50 100 200 400 --out runs/distil_lt/s40 &
+  python scripts/rollout_distil.py --seed 30 --plan dc --mc 16 --episodes 240 --margins 0 25 50 100 200 400 --out runs/distil_dc/s30
+  wait
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
