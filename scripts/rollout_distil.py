@@ -244,7 +244,8 @@ def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--episodes", type=int, default=40, help="training episodes collected")
+    ap.add_argument("--episodes", type=int, default=40,
+                    help="training episodes collected (0 with --pool: none)")  # fmt: skip
     ap.add_argument("--horizon", type=int, default=8)
     ap.add_argument("--mc", type=int, default=4)
     ap.add_argument("--epochs", type=int, default=30)
@@ -263,15 +264,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
-    if args.episodes < 2 or args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
-        raise SystemExit(
-            "rollout_distil: --episodes >= 2, --horizon >= 1, --mc >= 2, --epochs, --hidden >= 1"
-        )
+    if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
+        raise SystemExit("rollout_distil: --horizon >= 1, --mc >= 2, --epochs, --hidden >= 1")
+    if args.episodes < 2 and not (args.episodes == 0 and args.pool):
+        raise SystemExit("rollout_distil: --episodes >= 2 (or 0 with --pool: fit the pooled data)")
     if any(m < 0 for m in args.margins):
         raise SystemExit("rollout_distil: --margins must be >= 0")
     args.learn = args.learn or list(args.plan)
-    if not set(args.learn) <= set(args.plan):
-        raise SystemExit(f"rollout_distil: --learn {args.learn} must be among --plan {args.plan}")
     torch.set_num_threads(1)
     over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
     sc = Scenario(**over)
@@ -279,7 +278,9 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data_file = out / "data.npz"
-    if data_file.exists():
+    if args.episodes == 0:  # nothing collected here: the pooled runs only
+        data: dict[str, dict[str, np.ndarray]] = {}
+    elif data_file.exists():
         data = load_data(data_file, args.rule)
         print(f"loaded {data_file}")
     else:
@@ -289,13 +290,16 @@ def main() -> None:
         tmp.replace(data_file)
     for extra in args.pool:  # more collected runs, appended before this one's rows
         more = load_data(extra / "data.npz", args.rule)
-        data = {d: {k: np.concatenate([more[d][k], v]) for k, v in c.items() if k in more[d]}
-                for d, c in data.items()}  # fmt: skip
+        for d, c in more.items():
+            mine = data.get(d)
+            data[d] = c if mine is None else {
+                k: np.concatenate([c[k], v]) for k, v in mine.items() if k in c
+            }  # fmt: skip
     t_collect = time.perf_counter() - t0
     heads, fit = {}, {}
     missing = sorted(set(args.learn) - set(data))
     if missing:
-        raise SystemExit(f"rollout_distil: {data_file} holds no gains of {missing} (see --plan)")
+        raise SystemExit(f"rollout_distil: the data hold no gains of {missing} (see --plan)")
     for i, d in enumerate(args.learn):
         c = data[d]
         n_rows = c["x"].shape[0] * c["x"].shape[1]
@@ -312,6 +316,7 @@ def main() -> None:
     t_fit = time.perf_counter() - t0
     res = {
         "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,
+        "fit_slots": {d: int(data[d]["x"].shape[0]) for d in args.learn},
         "horizon": args.horizon, "mc": args.mc, "plan": args.plan, "wall_collect_s": t_collect,
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
         "rule": args.rule, "hidden": args.hidden, "learn": args.learn,
