@@ -146,6 +146,11 @@ class Coordinator:
         self._t = 0  # slot of the episode
         self._guide_p = 0.0
         self._deviate: dict[str, float] = {}  # anchored acting: share of agents off the rule
+        # Decision-time planning over the rules (``algo.plan``): an object whose
+        # ``improve(sim, obs, actions)`` returns (actions, changes per decision, ...), set by
+        # ``rldc.run.experiment.build`` (rldc.algos.rollout.RolloutPlanner); None: no planning.
+        self.planner: Any = None
+        self.plan_changes: dict[str, int] = {}  # the planner's changes this episode
 
     def on(self, sim: Simulator) -> Coordinator:
         """The same policy (shared learners and rules RNG) acting on another simulator of the
@@ -157,6 +162,7 @@ class Coordinator:
         other._pending_f = {}
         other._cache = None
         other._deviate = {}
+        other.plan_changes = {}
         return other
 
     # ------------------------------------------------------------------ episode
@@ -167,6 +173,7 @@ class Coordinator:
         self._pending_f = {}
         self._cache = None
         self._t = 0
+        self.plan_changes = {}
 
     # -------------------------------------------------------------------- act
     def _leader_states(self, obs: dict[str, np.ndarray]) -> dict[str, NDArray]:
@@ -211,6 +218,10 @@ class Coordinator:
         states.update(fstates)
         for d in FOLLOWER_DECISIONS:
             actions[d] = self._choose(d, states, pobs, epsilon)
+        if self.planner is not None:  # fixed rules only (validated): states is empty
+            actions, changed, _ = self.planner.improve(self.sim, obs, actions)
+            for d, n in changed.items():
+                self.plan_changes[d] = self.plan_changes.get(d, 0) + n
         return actions, states
 
     def _choose(self, d: str, states: dict, obs: dict, epsilon: float) -> NDArray[np.int64]:

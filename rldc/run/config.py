@@ -16,6 +16,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from rldc.algos.rollout import DECIDED, POPULARITY
 from rldc.learners.config import LEARNERS, TabularConfig, learner_config
 from rldc.model.decisions import DECISIONS, check_source
 from rldc.model.rewards import GROUPS, check_modes
@@ -27,8 +28,25 @@ class ConfigError(ValueError):
 
 
 @dataclass
+class PlanConfig:
+    """Decision-time rollout planning over a fixed-rule policy (``algo=rollout``,
+    :class:`rldc.algos.rollout.RolloutPlanner`): every slot, the one-agent changes of the rules'
+    joint action in ``decisions`` are scored by ``mc`` Monte-Carlo futures of ``horizon`` slots
+    on copies of the simulator, and each agent's best change whose paired gain exceeds twice its
+    standard error is applied. A model-based reference, not a learner: it plans with the
+    simulator. Empty ``decisions``: no planning (every other algo)."""
+
+    decisions: list[str] = field(default_factory=list)  # among lt, dc, ft, td
+    horizon: int = 8  # slots per rollout (cut at slot T)
+    mc: int = 8  # futures per candidate (>= 2: a paired standard error needs two)
+    popularity: str = "known"  # the futures' type ranking: known | estimated | unknown
+    seed: int = 7  # the futures' generator (default_rng([seed, t, j]): the same for every run)
+
+
+@dataclass
 class AlgoConfig:
-    """Per decision: ``learn`` or a fixed rule of rldc.algos.rules."""
+    """Per decision: ``learn`` or a fixed rule of rldc.algos.rules; ``plan``: rollout planning
+    over the rules (:class:`PlanConfig`)."""
 
     name: str = "rldc"
     er: str = "learn"
@@ -38,6 +56,7 @@ class AlgoConfig:
     ft: str = "learn"
     td: str = "learn"
     no_swarm: bool = False  # the no-swarm baseline changes the system, not only the policy
+    plan: PlanConfig = field(default_factory=PlanConfig)
 
 
 @dataclass
@@ -150,8 +169,34 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
         learner_config(lr)
     except ValueError as err:
         raise ConfigError(f"learner.{err}") from None
+    check_plan(c)
     scenario_from_cfg(c)
     return c
+
+
+def check_plan(c: dict[str, Any]) -> None:
+    """``algo.plan``'s ranges, and what planning needs: fixed rules for every decision (the
+    rollouts follow them) and one environment (``train.batch_envs=1``)."""
+    pl = c["algo"].get("plan") or {}
+    decisions = list(pl.get("decisions") or [])
+    bad = [d for d in decisions if d not in DECIDED]
+    if bad or len(set(decisions)) != len(decisions):
+        _fail("algo.plan.decisions", decisions, f"distinct decisions among {list(DECIDED)}")
+    for key, low in (("horizon", 1), ("mc", 2), ("seed", 0)):
+        v = pl.get(key, low)
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            _fail(f"algo.plan.{key}", v, f"an integer >= {low}")
+    if pl.get("popularity", "known") not in POPULARITY:
+        _fail("algo.plan.popularity", pl["popularity"], f"one of {', '.join(POPULARITY)}")
+    if not decisions:
+        return
+    learned = [d for d in DECISIONS if c["algo"][d] == "learn"]
+    if learned:
+        _fail("algo.plan.decisions", decisions,
+              f"empty while decisions are learned ({', '.join(learned)}): planning needs "
+              "fixed rules for every decision")  # fmt: skip
+    if c["train"]["batch_envs"] != 1:
+        _fail("train.batch_envs", c["train"]["batch_envs"], "1 with algo.plan (one environment)")
 
 
 # --------------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from rldc.algos.coordinator import Coordinator
+from rldc.algos.rollout import RolloutPlanner
 from rldc.learners.config import learner_config
 from rldc.model.decisions import DECISIONS
 from rldc.run import checkpoint as ckpt
@@ -221,6 +222,12 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
         sim, sources, factory, rng=rngs["rules"], rewards=rewards, state_fn=factory.state_fn,
         anchor=float(c["learner"].get("anchor", 0.0)),
     )  # fmt: skip
+    pl = c["algo"].get("plan") or {}
+    if pl.get("decisions"):  # algo=rollout: the rules' joint action improved by rollouts
+        coord.planner = RolloutPlanner(
+            sim, coord, pl["horizon"], pl["mc"], seed=pl["seed"],
+            decisions=tuple(pl["decisions"]), popularity=pl["popularity"],
+        )  # fmt: skip
     return sim, coord, rngs
 
 
@@ -521,6 +528,9 @@ class _Training:
             }
             sizes = self.coord.table_sizes()
             scalars.update({M.decision_tag("table_size", d): n for d, n in sizes.items()})
+            per_slot = 1.0 / (tr["slots"] * tr["batch_envs"])
+            scalars.update({M.decision_tag("plan", d): n * per_slot
+                            for d, n in self.coord.plan_changes.items()})  # fmt: skip
             self.logger.scalars(self.state["global_step"], scalars)
         return res
 

@@ -32,6 +32,7 @@ DECISION_TAGS = {
     "reward": "rewards/{d}",  # mean reward over the decision's active agents
     "executed": "executed/{d}",  # share of agents whose decision took effect
     "deviate": "anchor/{d}",  # anchored acting: share of agents whose action is not the rule's
+    "plan": "plan/changes_{d}",  # algo.plan: the rollout planner's changes per slot
     "table_size": "tables/{d}",  # Q-table entries (tabular) or replay transitions (DQN)
     "replay": "replay/{d}",  # transitions in the replay buffer
     "grad_steps": "charts/grad_steps_{d}",  # gradient steps of the update
@@ -49,6 +50,7 @@ LAYOUT = {
         "policy (per slot)": ["record/.*"],
         "executed share": ["executed/.*"],
         "off the heuristic (anchored acting)": ["anchor/.*"],
+        "rollout planner (changes per slot)": ["plan/.*"],
         "unseen tabular states": [f"{UNSEEN}/.*", f"{EVAL}{UNSEEN}/.*"],
     }
 }
