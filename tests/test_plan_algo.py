@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rldc.run.config import ConfigError, validate
-from rldc.run.experiment import build, scenario_from_cfg, train
+from rldc.run.experiment import build, evaluate_run, scenario_from_cfg, train
 from rldc.run.metrics import RoleMeans
 from rldc.run.writers import read_metrics_csv
 
@@ -40,6 +40,8 @@ def test_rollout_algo_evaluation_equals_the_planner_by_hand(make_cfg, tmp_path: 
     assert not np.allclose(by_hand, greedy)  # the planner changed something
     tags = set(read_metrics_csv(tmp_path))
     assert {"plan/changes_ft", "plan/changes_dc", "plan/changes_lt"} <= tags
+    # rldc-eval of the saved run plans again (the planner is rebuilt from algo.plan)
+    np.testing.assert_allclose(evaluate_run(tmp_path, episodes=2)["eval_ee"], by_hand, rtol=1e-12)
 
 
 @pytest.mark.parametrize(
