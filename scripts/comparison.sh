@@ -71,6 +71,13 @@ if [[ $stage == all || $stage == distil ]]; then
   python scripts/rollout_distil.py --seed 40 --plan lt --mc 32 --episodes 240 --margins 0 25 50 100 200 400 --out runs/distil_lt/s40 &
   python scripts/rollout_distil.py --seed 30 --plan dc --mc 16 --episodes 240 --margins 0 25 50 100 200 400 --out runs/distil_dc/s30
   wait
+  for d in lt dc; do  # smaller heads on the same data (a fit and an evaluation, about a minute)
+    seed=$([[ $d == lt ]] && echo 40 || echo 30)
+    mkdir -p runs/distil_${d}_small && cp runs/distil_$d/s$seed/data.npz runs/distil_${d}_small/
+    python scripts/rollout_distil.py --seed $seed --plan $d --hidden 64 --epochs 5 --margins 0 25 50 100 200 400 --out runs/distil_${d}_small
+  done
+  python scripts/rollout_distil.py --seed 41 --episodes 0 --pool runs/distil_lt/s40 runs/distil_dc/s30 --learn lt dc \
+    --margins 0 25 50 100 200 400 --out runs/distil_ltdc
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
