@@ -40,13 +40,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.coordinator import Coordinator
+from rldc.model.decisions import ROLLOUT_DECISIONS, ROLLOUT_POPULARITY
 from rldc.sim import demand
 from rldc.sim.simulator import Simulator
 
 #: The decisions a rollout may change (ER and AP keep the base policy's choice).
-DECIDED = ("lt", "dc", "ft", "td")
+DECIDED = ROLLOUT_DECISIONS
 #: What the planner's futures take as the task-type ranking in force now (module docstring).
-POPULARITY = ("known", "estimated", "unknown")
+POPULARITY = ROLLOUT_POPULARITY
 #: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
 #: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
 STATE = ("leader_cell", "follower_off", "leader_of", "energy", "placement_L", "omega_L",

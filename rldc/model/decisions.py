@@ -66,6 +66,11 @@ SPECS: dict[str, DecisionSpec] = {s.name: s for s in TABLE}
 DECISIONS: tuple[str, ...] = tuple(SPECS)
 LEADER_DECISIONS: tuple[str, ...] = tuple(s.name for s in TABLE if s.role == "leader")
 FOLLOWER_DECISIONS: tuple[str, ...] = tuple(s.name for s in TABLE if s.role == "follower")
+#: The decisions a rollout planner may change (rldc.algos.rollout; ER and AP keep the base
+#: policy's choice: a return's cost lies beyond any short horizon).
+ROLLOUT_DECISIONS = ("lt", "dc", "ft", "td")
+#: What a rollout planner's futures take as the task-type ranking in force now.
+ROLLOUT_POPULARITY = ("known", "estimated", "unknown")
 BY_ROLE: dict[str, tuple[str, ...]] = {"leader": LEADER_DECISIONS, "follower": FOLLOWER_DECISIONS}
 #: The source of a learned decision (``algo.<d>``); any other source is one of its rules.
 LEARN = "learn"

@@ -16,9 +16,13 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from rldc.algos.rollout import DECIDED, POPULARITY
 from rldc.learners.config import LEARNERS, TabularConfig, learner_config
-from rldc.model.decisions import DECISIONS, check_source
+from rldc.model.decisions import (
+    DECISIONS,
+    ROLLOUT_DECISIONS,
+    ROLLOUT_POPULARITY,
+    check_source,
+)
 from rldc.model.rewards import GROUPS, check_modes
 from rldc.model.scenario import Scenario
 
@@ -179,15 +183,16 @@ def check_plan(c: dict[str, Any]) -> None:
     rollouts follow them) and one environment (``train.batch_envs=1``)."""
     pl = c["algo"].get("plan") or {}
     decisions = list(pl.get("decisions") or [])
-    bad = [d for d in decisions if d not in DECIDED]
+    bad = [d for d in decisions if d not in ROLLOUT_DECISIONS]
     if bad or len(set(decisions)) != len(decisions):
-        _fail("algo.plan.decisions", decisions, f"distinct decisions among {list(DECIDED)}")
+        allowed = f"distinct decisions among {list(ROLLOUT_DECISIONS)}"
+        _fail("algo.plan.decisions", decisions, allowed)
     for key, low in (("horizon", 1), ("mc", 2), ("seed", 0)):
         v = pl.get(key, low)
         if isinstance(v, bool) or not isinstance(v, int) or v < low:
             _fail(f"algo.plan.{key}", v, f"an integer >= {low}")
-    if pl.get("popularity", "known") not in POPULARITY:
-        _fail("algo.plan.popularity", pl["popularity"], f"one of {', '.join(POPULARITY)}")
+    if pl.get("popularity", "known") not in ROLLOUT_POPULARITY:
+        _fail("algo.plan.popularity", pl["popularity"], f"one of {', '.join(ROLLOUT_POPULARITY)}")
     if not decisions:
         return
     learned = [d for d in DECISIONS if c["algo"][d] == "learn"]
