@@ -55,7 +55,8 @@ if [[ $stage == all || $stage == headroom ]]; then
   python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
 fi
 if [[ $stage == all || $stage == distil ]]; then
-  # Approximate policy iteration with rollouts (about 15 minutes a run on one core).
+  # Approximate policy iteration with rollouts (about 15 minutes a run on one core; the
+  # single-decision runs below about 55 minutes each).
   export OMP_NUM_THREADS=1
   python scripts/rollout_distil.py --seed 0 --no-rule --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil_norule/s0 &
   python scripts/rollout_distil.py --seed 1 --no-rule --margins 0 25 50 100 200 400 --episodes 60 --out runs/distil_norule/s1
