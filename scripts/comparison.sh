@@ -53,6 +53,7 @@ if [[ $stage == all || $stage == headroom ]]; then
     python scripts/rollout_headroom.py --episodes 10 --mc 8 --decisions $d > docs/figures/rollout_headroom_paper_mc8_$d.txt
   done
   python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
+  python scripts/rollout_headroom.py --episodes 3 --mc 8 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt > docs/figures/rollout_headroom_large_lt.txt
 fi
 if [[ $stage == all || $stage == distil ]]; then
   # Approximate policy iteration with rollouts (about 15 minutes a run on one core; the
