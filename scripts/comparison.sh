@@ -54,6 +54,7 @@ if [[ $stage == all || $stage == headroom ]]; then
   done
   python scripts/rollout_headroom.py --episodes 2 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt ft > docs/figures/rollout_headroom_large_lt_ft.txt
   python scripts/rollout_headroom.py --episodes 3 --mc 8 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions lt > docs/figures/rollout_headroom_large_lt.txt
+  python scripts/rollout_headroom.py --episodes 1 --T 50 M=10 N=90 K=10000 W=11200 l_over_q=4 --decisions dc > docs/figures/rollout_headroom_large_dc.txt  # 18 minutes
 fi
 if [[ $stage == all || $stage == distil ]]; then
   # Approximate policy iteration with rollouts (about 15 minutes a run on one core; the
