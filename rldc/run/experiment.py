@@ -528,8 +528,7 @@ class _Training:
             }
             sizes = self.coord.table_sizes()
             scalars.update({M.decision_tag("table_size", d): n for d, n in sizes.items()})
-            per_slot = 1.0 / (tr["slots"] * tr["batch_envs"])
-            scalars.update({M.decision_tag("plan", d): n * per_slot
+            scalars.update({M.decision_tag("plan", d): n / self.slots_per_episode
                             for d, n in self.coord.plan_changes.items()})  # fmt: skip
             self.logger.scalars(self.state["global_step"], scalars)
         return res
