@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
-from rldc.algos.rollout import DECIDED, POPULARITY, RolloutPlanner
+from rldc.algos.rollout import DECIDED, POPULARITY, POSITIONS, RolloutPlanner
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.model.scenario import Scenario
@@ -42,7 +42,8 @@ SLOT_ROWS = ("captured", "computed_tasks", "delegated_tasks", "overflow_tasks", 
 
 def episode(
     sc: Scenario, i: int, rollout: bool, horizon: int, mc: int, roles: RoleMeans,
-    popularity: str = "known", decisions: tuple[str, ...] = DECIDED,
+    popularity: str = "known", decisions: tuple[str, ...] = DECIDED, seed: int = 7,
+    positions: str = "exact",
 ) -> tuple[float, dict]:  # fmt: skip
     """Evaluation episode ``i`` under the heuristic, or its rollout improvement; adds every slot
     record to ``roles``. Returns the episode's mean E^effi and the changes per decision."""
@@ -52,7 +53,7 @@ def episode(
     rng.bit_generator.state = seeds.eval_stream_state(i, 0)  # the rules' evaluation stream
     greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=rng)
     planner = (
-        RolloutPlanner(sim, greedy, horizon, mc, popularity=popularity, decisions=decisions)
+        RolloutPlanner(sim, greedy, horizon, mc, seed, decisions, popularity, positions)
         if rollout else None
     )  # fmt: skip
     ee, changed = [], dict.fromkeys(DECIDED, 0)
@@ -78,6 +79,9 @@ def main() -> None:
     ap.add_argument("--T", type=int, default=100)
     ap.add_argument("--popularity", choices=POPULARITY, default="known",
                     help="the ranking the futures start from (RolloutPlanner)")  # fmt: skip
+    ap.add_argument("--positions", choices=POSITIONS, default="exact",
+                    help="the copies' devices: exact, or drawn inside their cells")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=7, help="the planner's futures (RolloutPlanner)")
     ap.add_argument("--decisions", nargs="+", choices=DECIDED, default=list(DECIDED),
                     help="the decisions the planner may change")  # fmt: skip
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
@@ -93,7 +97,7 @@ def main() -> None:
         t0 = time.perf_counter()
         g.append(episode(sc, i, False, args.horizon, args.mc, roles["greedy"])[0])
         v, ch = episode(sc, i, True, args.horizon, args.mc, roles["rollout"], args.popularity,
-                        tuple(args.decisions))  # fmt: skip
+                        tuple(args.decisions), args.seed, args.positions)  # fmt: skip
         r.append(v)
         for d in ch:
             total[d] += ch[d]
@@ -102,7 +106,8 @@ def main() -> None:
     n = args.episodes
     last = args.first + n - 1
     print(f"\n| policy (eval episodes {args.first}-{last}, T = {args.T}, horizon {args.horizon}, "
-          f"mc {args.mc}, popularity {args.popularity}) "
+          f"mc {args.mc}, popularity {args.popularity}, positions {args.positions}, "
+          f"seed {args.seed}) "
           "| E^effi (bit/J) |\n|---|---|")  # fmt: skip
     print(f"| greedy heuristic | {mean_ci(g).fmt()} |")
     print(f"| rollout improvement of greedy | {mean_ci(r).fmt()} |")

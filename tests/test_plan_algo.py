@@ -52,6 +52,7 @@ def test_rollout_algo_evaluation_equals_the_planner_by_hand(make_cfg, tmp_path: 
         ("algo.plan.decisions=[er]", r"algo\.plan\.decisions=\['er'\]: must be distinct"),
         ("algo.plan.decisions=[ft,ft]", r"algo\.plan\.decisions=\['ft', 'ft'\]"),
         ("algo.plan.popularity=psychic", r"algo\.plan\.popularity='psychic': must be one of"),
+        ("algo.plan.positions=gps", r"algo\.plan\.positions='gps': must be one of"),
         ("algo.ft=learn", r"algo\.plan\.decisions=.*planning needs fixed rules"),
         ("train.batch_envs=2", r"train\.batch_envs=2: must be 1 with algo\.plan"),
     ],

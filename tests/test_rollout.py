@@ -165,3 +165,34 @@ def test_the_futures_ranking_is_hidden_estimated_or_drawn() -> None:
     assert not all(np.array_equal(drawn[0], d) for d in drawn[1:])
     with pytest.raises(ValueError, match="popularity='hidden'"):
         RolloutPlanner(sim, greedy, popularity="hidden")
+
+
+def test_cell_positions_keep_the_counts_and_forget_the_positions() -> None:
+    """positions="cell": every row's devices lie in the small cell the real device is counted in
+    (so every row's cell counts equal the observation's), the futures differ from each other and
+    from the exact positions, the draw is redone for a new episode only, and the real
+    environment is untouched. Catches a planner that copies exact positions (what the option
+    claims not to read) or redraws devices in other cells."""
+    sim, greedy, obs, actions = _setup()
+    before = sim.device_pos.copy()
+    planner = RolloutPlanner(sim, greedy, horizon=2, mc=3, positions="cell")
+    planner.gains(sim, obs, actions)
+    b = planner.batch
+    np.testing.assert_array_equal(sim.device_pos, before)
+    np.testing.assert_array_equal(b.device_cell, np.repeat(sim.device_cell, b.B, axis=0))
+    np.testing.assert_array_equal(b.cell_devices, np.repeat(sim.cell_devices, b.B, axis=0))
+    inside = sim.device_cell[0] >= 0
+    assert inside.any()
+    pos = b.device_pos.reshape(planner.n_cand, 3, SC.K, 2)
+    assert (pos == pos[:1]).all()  # the same draw for every candidate of a future
+    assert not np.allclose(pos[0, 0][inside], pos[0, 1][inside])  # futures differ
+    assert not np.allclose(pos[0, 0][inside], before[0][inside])  # not the exact positions
+    np.testing.assert_array_equal(pos[0, 0][~inside], before[0][~inside])
+    drawn = b.device_pos.copy()
+    planner.gains(sim, obs, actions)  # same episode: no new draw
+    np.testing.assert_array_equal(b.device_pos, drawn)
+    sim.reset(seed=4)  # new episode: new devices, new draw in their cells
+    planner.gains(sim, sim.observe(), greedy.act(sim.observe(), 0.0)[0])
+    np.testing.assert_array_equal(b.device_cell, np.repeat(sim.device_cell, b.B, axis=0))
+    with pytest.raises(ValueError, match="positions='gps'"):
+        RolloutPlanner(sim, greedy, positions="gps")

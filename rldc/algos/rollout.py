@@ -18,7 +18,10 @@ last slot's request counts with ``"estimated"`` (what the AP rule also reads), o
 drawn one per future with ``"unknown"``. With the last two the planner reads only what a
 policy could (devices, positions, batteries, placements, last slot's requests), except that it
 computes the channels from the devices' exact positions, where an observation holds counts per
-cell. The futures are shared by all candidates (common random numbers), so a candidate's gain
+cell. With ``positions="cell"`` it does not: each future's copies place every device uniformly
+inside the small cell it is counted in (one draw per future, kept for the episode; devices off the
+lattice, which no UAV serves, keep their positions), so the channels follow from the counts an
+observation holds. The futures are shared by all candidates (common random numbers), so a candidate's gain
 over the base action is paired future by future; so are the base policy's tie-breaks in the
 rollouts (its uniform draws are drawn per future and repeated for every candidate,
 :class:`CommonDraws`).
@@ -40,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rldc.algos.coordinator import Coordinator
-from rldc.model.decisions import ROLLOUT_DECISIONS, ROLLOUT_POPULARITY
+from rldc.model.decisions import ROLLOUT_DECISIONS, ROLLOUT_POPULARITY, ROLLOUT_POSITIONS
 from rldc.sim import demand
 from rldc.sim.simulator import Simulator
 
@@ -48,20 +51,22 @@ from rldc.sim.simulator import Simulator
 DECIDED = ROLLOUT_DECISIONS
 #: What the planner's futures take as the task-type ranking in force now (module docstring).
 POPULARITY = ROLLOUT_POPULARITY
+#: Where the copies put the devices (module docstring).
+POSITIONS = ROLLOUT_POSITIONS
 #: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
 #: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
 STATE = ("leader_cell", "follower_off", "leader_of", "energy", "placement_L", "omega_L",
          "omega_F", "popularity", "cell_requests")  # fmt: skip
 
 
-def load_state(dst: Simulator, src: Simulator, env: int = 0) -> None:
+def load_state(dst: Simulator, src: Simulator, env: int = 0, devices: bool = True) -> None:
     """Make every environment of ``dst`` a copy of environment ``env`` of ``src`` (same scenario):
     devices, positions, swarms, batteries, placements, popularity, last slot's requests, slot t.
     The next ``step`` of any row of ``dst`` then equals ``src``'s for the same actions and
-    requests (tested)."""
+    requests (tested). ``devices=False`` leaves ``dst``'s devices as they are."""
     n = dst.B
     pos = src.device_pos[env : env + 1]
-    if not np.array_equal(dst.device_pos[0], pos[0]):  # devices are static within an episode
+    if devices and not np.array_equal(dst.device_pos[0], pos[0]):  # static within an episode
         dst.set_devices(np.repeat(pos, n, axis=0))
     for name in STATE:
         setattr(dst, name, np.repeat(getattr(src, name)[env : env + 1], n, axis=0))
@@ -105,6 +110,7 @@ class RolloutPlanner:
     def __init__(
         self, sim: Simulator, base_policy: Coordinator, horizon: int = 8, mc: int = 4,
         seed: int = 7, decisions: tuple[str, ...] = DECIDED, popularity: str = "known",
+        positions: str = "exact",
     ) -> None:  # fmt: skip
         if sim.B != 1:
             raise ValueError(f"RolloutPlanner plans for one environment, got batch_size={sim.B}")
@@ -116,7 +122,10 @@ class RolloutPlanner:
             raise ValueError(f"mc={mc!r}: must be an integer >= 2 (a paired SE needs two)")
         if popularity not in POPULARITY:
             raise ValueError(f"popularity={popularity!r}: must be one of {list(POPULARITY)}")
-        self.popularity = popularity
+        if positions not in POSITIONS:
+            raise ValueError(f"positions={positions!r}: must be one of {list(POSITIONS)}")
+        self.popularity, self.positions = popularity, positions
+        self._dev_src: NDArray | None = None  # the episode whose devices the copies hold
         bad = sorted(set(decisions) - set(DECIDED))
         if bad:
             raise ValueError(f"decisions {bad}: a rollout may change only {list(DECIDED)}")
@@ -158,6 +167,22 @@ class RolloutPlanner:
         counts = np.bincount(req[0][req[0] >= 0], minlength=C)
         return np.lexsort((rng.random(C), -counts))  # most requested first, ties at random
 
+    def _load_devices(self, sim: Simulator) -> None:
+        """With ``positions="cell"``: when ``sim``'s devices are new (a new episode), draw each
+        future's device positions inside their small cells and place them in every row."""
+        src = sim.device_pos[0]
+        if self._dev_src is not None and np.array_equal(self._dev_src, src):
+            return
+        self._dev_src = src.copy()
+        sc, cell = self.sc, sim.device_cell[0]
+        inside = cell >= 0
+        ij = np.stack(np.divmod(np.maximum(cell, 0), sim.Gc), axis=-1)  # (K, 2) lattice indices
+        u = np.random.default_rng([self.seed, sim.K, 0xCE11]).random((self.mc, sim.K, 2))
+        u = np.minimum(u, 1.0 - 1e-9)  # (ij + u) q / q must floor to ij: the same cell
+        drawn = sim.o + (ij[None] + u) * sc.q
+        pos = np.where(inside[None, :, None], drawn, src[None])  # (mc, K, 2)
+        self.batch.set_devices(np.tile(pos, (self.n_cand, 1, 1)))  # row = cand * mc + j
+
     # ----------------------------------------------------------- candidates
     def _candidates(self, obs: dict, base: dict) -> tuple[dict, list]:
         """Joint actions of every candidate (n_cand, ...) -- row 0 the base, then each
@@ -190,7 +215,9 @@ class RolloutPlanner:
         mc = self.mc
         rows = {k: np.repeat(v, mc, axis=0) for k, v in acts.items()}  # row = cand * mc + j
         b = self.batch
-        load_state(b, sim)
+        if self.positions == "cell":
+            self._load_devices(sim)
+        load_state(b, sim, devices=self.positions == "exact")
         self.policy.rng = CommonDraws(np.random.default_rng([self.seed, sim.t, mc]), mc)
         value = np.zeros(b.B)
         for h in range(H):

@@ -71,6 +71,9 @@ FOLLOWER_DECISIONS: tuple[str, ...] = tuple(s.name for s in TABLE if s.role == "
 ROLLOUT_DECISIONS = ("lt", "dc", "ft", "td")
 #: What a rollout planner's futures take as the task-type ranking in force now.
 ROLLOUT_POPULARITY = ("known", "estimated", "unknown")
+#: Where a rollout planner's copies put the devices: their exact positions, or drawn uniformly
+#: inside the small cell each is counted in (what an observation holds).
+ROLLOUT_POSITIONS = ("exact", "cell")
 BY_ROLE: dict[str, tuple[str, ...]] = {"leader": LEADER_DECISIONS, "follower": FOLLOWER_DECISIONS}
 #: The source of a learned decision (``algo.<d>``); any other source is one of its rules.
 LEARN = "learn"

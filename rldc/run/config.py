@@ -21,6 +21,7 @@ from rldc.model.decisions import (
     DECISIONS,
     ROLLOUT_DECISIONS,
     ROLLOUT_POPULARITY,
+    ROLLOUT_POSITIONS,
     check_source,
 )
 from rldc.model.rewards import GROUPS, check_modes
@@ -44,6 +45,7 @@ class PlanConfig:
     horizon: int = 8  # slots per rollout (cut at slot T)
     mc: int = 8  # futures per candidate (>= 2: a paired standard error needs two)
     popularity: str = "known"  # the futures' type ranking: known | estimated | unknown
+    positions: str = "exact"  # the copies' devices: exact | cell (drawn inside their cells)
     seed: int = 7  # the futures' generator (default_rng([seed, t, j]): the same for every run)
 
 
@@ -193,6 +195,8 @@ def check_plan(c: dict[str, Any]) -> None:
             _fail(f"algo.plan.{key}", v, f"an integer >= {low}")
     if pl.get("popularity", "known") not in ROLLOUT_POPULARITY:
         _fail("algo.plan.popularity", pl["popularity"], f"one of {', '.join(ROLLOUT_POPULARITY)}")
+    if pl.get("positions", "exact") not in ROLLOUT_POSITIONS:
+        _fail("algo.plan.positions", pl["positions"], f"one of {', '.join(ROLLOUT_POSITIONS)}")
     if not decisions:
         return
     learned = [d for d in DECISIONS if c["algo"][d] == "learn"]

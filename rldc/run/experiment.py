@@ -227,6 +227,7 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
         coord.planner = RolloutPlanner(
             sim, coord, pl["horizon"], pl["mc"], seed=pl["seed"],
             decisions=tuple(pl["decisions"]), popularity=pl["popularity"],
+            positions=pl.get("positions", "exact"),
         )  # fmt: skip
     return sim, coord, rngs
 

@@ -15,4 +15,5 @@ plan:
   horizon: 8
   mc: 8
   popularity: known
+  positions: exact
   seed: 7
