@@ -73,25 +73,42 @@ def rule_block(sim: Simulator, obs: dict, d: str) -> np.ndarray:
 
 def collect(
     sc: Scenario, seed: int, episodes: int, horizon: int, mc: int, log: bool = True,
-    plan: tuple[str, ...] = DECIDED,
+    plan: tuple[str, ...] = DECIDED, label_slots: int | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
     """Features, gains, masks and greedy actions of every agent-slot of the decisions in
-    ``plan`` (module step 1); the planner changes only those (the others follow greedy)."""
+    ``plan`` (module step 1); the planner changes only those (the others follow greedy).
+    ``label_slots`` = k: greedy plays every episode and only k of its slots, drawn uniformly
+    without replacement (``default_rng([seed, e, 5107])``), are labelled; the episode stops after
+    the last of them. Many short labelled stretches of many layouts instead of whole episodes of
+    few: the devices are static within an episode, so an episode's slots share one layout."""
     sim = Simulator(sc, batch_size=1, seed=0)
     greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(seed))
     planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed, decisions=plan)
     enc = FeatureEncoder(sim)
     side = sim.Gc if sc.flat else sc.G
     data: dict[str, dict[str, list]] = {d: {k: [] for k in COLS} for d in plan}
+    t_start = time.perf_counter()
     for e in range(episodes):
         t0 = time.perf_counter()
         obs = sim.reset(seed=seeds.train_seed(seed, e))
         greedy.reset()
-        for _ in range(sc.T):
+        if label_slots is None:
+            picks, last = None, sc.T - 1
+        else:
+            picks = set(np.random.default_rng([seed, e, 5107]).choice(sc.T, label_slots, False))
+            last = max(picks)
+        for t in range(last + 1):
             base, _ = greedy.act(obs, 0.0)
+            if picks is not None and t not in picks:
+                sim.step(base)
+                obs = sim.observe()
+                continue
             pobs = with_plan(obs, leader_next_cell(obs, base["er"], base["lt"], side))
             feats = {**enc(obs, "leader"), **enc(pobs, "follower")}
-            actions, _, g = planner.improve(sim, obs, base)
+            if picks is None:
+                actions, _, g = planner.improve(sim, obs, base)
+            else:
+                actions, g = base, planner.gains(sim, obs, base)
             for d in plan:
                 data[d]["x"].append(feats[d][0])
                 data[d]["r"].append(rule_block(sim, obs if d == "lt" else pobs, d)[0])
@@ -101,8 +118,10 @@ def collect(
                 data[d]["a"].append(g.base[d])
             sim.step(actions)
             obs = sim.observe()
-        if log:
-            print(f"collect episode {e}: {time.perf_counter() - t0:.0f} s", flush=True)
+        if log and (picks is None or (e + 1) % 100 == 0):
+            n = 1 if picks is None else 100
+            print(f"collect episode {e}: {time.perf_counter() - (t0 if n == 1 else t_start):.0f} s",
+                  flush=True)  # fmt: skip
     return {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
 
 
@@ -120,11 +139,16 @@ class AdvantageHead:
         self.scale = 1.0  # targets are divided by it while fitting
 
     def fit(
-        self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int
-    ) -> tuple[float, float]:
+        self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int,
+        floor: float | None = None,
+    ) -> tuple[float, float]:  # fmt: skip
         """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
-        of the rows (the last episodes) are held out. Returns (train, held-out) MSE in
-        (bit/J)^2."""
+        of the rows (the last episodes) are held out. ``floor``: gains below it are raised to it
+        first (acting only asks which action beats greedy's; how much worse a bad action is does
+        not matter, and it dominates the squared error). Returns (train, held-out) MSE in
+        (bit/J)^2 of the targets fitted."""
+        if floor is not None:
+            g = np.maximum(g, floor)
         valid = m.astype(np.float32)
         self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
         X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
@@ -254,6 +278,10 @@ def main() -> None:
     ap.add_argument("--rule", action=argparse.BooleanOptionalAction, default=True,
                     help="the heads also read greedy's action (rule_block)")  # fmt: skip
     ap.add_argument("--hidden", type=int, default=128, help="width of the heads' 2 layers")
+    ap.add_argument("--label-slots", type=int, default=None,
+                    help="label only this many random slots per greedy episode (collect)")
+    ap.add_argument("--floor", type=float, default=None,
+                    help="gains below -FLOOR are raised to -FLOOR before the fit (bit/J)")
     ap.add_argument("--plan", nargs="+", choices=DECIDED, default=list(DECIDED),
                     help="the decisions the collecting planner changes and labels")  # fmt: skip
     ap.add_argument("--learn", nargs="+", choices=DECIDED, default=None,
@@ -266,6 +294,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
         raise SystemExit("rollout_distil: --horizon >= 1, --mc >= 2, --epochs, --hidden >= 1")
+    if args.floor is not None and args.floor < 0:
+        raise SystemExit("rollout_distil: --floor must be >= 0 (gains below -FLOOR are raised)")
     if args.episodes < 2 and not (args.episodes == 0 and args.pool):
         raise SystemExit("rollout_distil: --episodes >= 2 (or 0 with --pool: fit the pooled data)")
     if any(m < 0 for m in args.margins):
@@ -274,6 +304,8 @@ def main() -> None:
     torch.set_num_threads(1)
     over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
     sc = Scenario(**over)
+    if args.label_slots is not None and not 1 <= args.label_slots <= sc.T:
+        raise SystemExit(f"rollout_distil: --label-slots={args.label_slots}: must be in [1, T={sc.T}]")
     out = args.out or Path("runs/distil") / f"s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -284,7 +316,8 @@ def main() -> None:
         data = load_data(data_file, args.rule)
         print(f"loaded {data_file}")
     else:
-        data = collect(sc, args.seed, args.episodes, args.horizon, args.mc, plan=tuple(args.plan))
+        data = collect(sc, args.seed, args.episodes, args.horizon, args.mc, plan=tuple(args.plan),
+                       label_slots=args.label_slots)  # fmt: skip
         tmp = out / "data.tmp.npz"
         np.savez_compressed(tmp, **{f"{d}_{k}": v for d, c in data.items() for k, v in c.items()})
         tmp.replace(data_file)
@@ -309,7 +342,8 @@ def main() -> None:
         heads[d] = AdvantageHead(
             x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d)
         )
-        fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i)
+        floor = None if args.floor is None else -args.floor
+        fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i, floor=floor)
         print(f"fit {d}: rows {n_rows}, mse train {fit[d][0]:.0f} held-out {fit[d][1]:.0f} "
               f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
     torch.save({d: h.state_dict() for d, h in heads.items()}, out / "heads.pt")
@@ -320,7 +354,8 @@ def main() -> None:
         "horizon": args.horizon, "mc": args.mc, "plan": args.plan, "wall_collect_s": t_collect,
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
         "rule": args.rule, "hidden": args.hidden, "learn": args.learn,
-        "pool": [str(p) for p in args.pool],
+        "pool": [str(p) for p in args.pool], "label_slots": args.label_slots,
+        "floor": args.floor,
         **choose_and_test(sc, heads, args.margins, args.seed, args.eval_episodes, args.rule),
     }  # fmt: skip
     res["wall_s"] = time.perf_counter() - t0

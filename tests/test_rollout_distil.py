@@ -121,3 +121,46 @@ def test_collect_with_a_plan_labels_only_the_planned_decision() -> None:
     assert c["g"].shape == (2 * SC.T, SC.M, SC.action_counts["lt"])
     assert (np.take_along_axis(c["g"], c["a"][..., None], axis=-1) == 0).all()
     assert (c["g"] != 0).any()
+
+
+def test_collect_with_label_slots_labels_k_slots_of_greedys_episodes() -> None:
+    """label_slots=k: k rows per episode, at the states greedy reaches (the labelled slots'
+    features equal those of a greedy episode replayed by hand at the same slots), gains 0 at
+    greedy's action. Catches labelling every slot, or playing the planner's changes."""
+    mod = _script()
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=6)
+    data = mod.collect(sc, seed=0, episodes=3, horizon=2, mc=2, log=False, plan=("lt", "ft"),
+                       label_slots=2)  # fmt: skip
+    for d, c in data.items():
+        assert c["g"].shape[0] == 3 * 2, d
+        assert (np.take_along_axis(c["g"], c["a"][..., None], axis=-1) == 0).all(), d
+    sim = Simulator(sc, batch_size=1, seed=0)
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(0))
+    enc = FeatureEncoder(sim)
+    rows = []
+    for e in range(3):
+        obs = sim.reset(seed=seeds.train_seed(0, e))
+        greedy.reset()
+        picks = sorted(np.random.default_rng([0, e, 5107]).choice(sc.T, 2, False))
+        for t in range(max(picks) + 1):
+            base, _ = greedy.act(obs, 0.0)
+            if t in picks:
+                rows.append(enc(obs, "leader")["lt"][0])
+            sim.step(base)
+            obs = sim.observe()
+    np.testing.assert_array_equal(data["lt"]["x"], np.stack(rows))
+
+
+def test_fit_with_a_floor_fits_the_raised_gains() -> None:
+    """floor: gains below it are fitted as the floor (a bad action's size does not matter)."""
+    mod = _script()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2000, 4)).astype(np.float32)
+    g = np.stack([50.0 * x[:, 0], np.full(2000, -1000.0)], axis=1).astype(np.float32)
+    m = np.ones_like(g, dtype=bool)
+    h = mod.AdvantageHead(4, 2, hidden=32, seed=1)
+    h.fit(x, g, m, epochs=20, seed=2, floor=-10.0)
+    pred = h.q_values(x, m)
+    assert abs(pred[:, 1].mean() + 10.0) < 3.0, pred[:, 1].mean()
+    err = ((pred[:, 0] - np.maximum(g[:, 0], -10.0)) ** 2).mean()
+    assert err < 0.05 * (np.maximum(g[:, 0], -10.0) ** 2).mean(), err
