@@ -49,6 +49,15 @@ if [[ $stage == all || $stage == headroom ]]; then
   python scripts/rollout_headroom.py --episodes 10 --horizon 16 > docs/figures/rollout_headroom_paper_h16.txt &
   python scripts/rollout_headroom.py --episodes 10 --mc 8 --horizon 16 > docs/figures/rollout_headroom_paper_mc8_h16.txt
   wait
+  # What the planner reads: devices drawn inside their observed cells (with the hidden and the
+  # estimated type ranking); then four more planner seeds (the futures) for an interval over seeds.
+  python scripts/rollout_headroom.py --episodes 10 --mc 8 --positions cell > docs/figures/rollout_headroom_paper_mc8_cell.txt &
+  python scripts/rollout_headroom.py --episodes 10 --mc 8 --positions cell --popularity estimated > docs/figures/rollout_headroom_paper_mc8_estimated_cell.txt
+  wait
+  for s in 8 9 10 11; do
+    python scripts/rollout_headroom.py --episodes 10 --mc 8 --seed $s > docs/figures/rollout_headroom_paper_mc8_seed$s.txt &
+    [[ $s == 9 || $s == 11 ]] && wait
+  done
   for d in dc ft lt; do  # one decision at a time: which decision holds the headroom (1-2 minutes each)
     python scripts/rollout_headroom.py --episodes 10 --mc 8 --decisions $d > docs/figures/rollout_headroom_paper_mc8_$d.txt
   done
@@ -81,6 +90,17 @@ if [[ $stage == all || $stage == distil ]]; then
   done
   python scripts/rollout_distil.py --seed 41 --episodes 0 --pool runs/distil_lt/s40 runs/distil_dc/s30 --learn lt dc \
     --margins 0 25 50 100 200 400 --out runs/distil_ltdc
+  # Why the heads fail: label noise, layouts or the objective (a few minutes each).
+  for a in "runs/distil_lt/s40" "runs/distil_lt/s40 --floor 50" "runs/distil_dc/s30" "runs/distil_dc/s30 --floor 50"; do
+    python scripts/distil_diagnose.py $a
+  done > docs/figures/distil_diagnose.txt
+  # Many layouts: greedy episodes with 8 labelled slots each, 8 futures, gains floored at -50
+  # (about 50 minutes each).
+  python scripts/rollout_distil.py --seed 60 --episodes 5000 --label-slots 8 --mc 8 --plan lt --floor 50 \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_lt/s60 &
+  python scripts/rollout_distil.py --seed 70 --episodes 3500 --label-slots 8 --mc 8 --plan dc --floor 50 \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_dc/s70
+  wait
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps

@@ -140,10 +140,10 @@ class AdvantageHead:
 
     def fit(
         self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int,
-        floor: float | None = None,
+        floor: float | None = None, held_out: float = 0.1,
     ) -> tuple[float, float]:  # fmt: skip
         """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
-        of the rows (the last episodes) are held out. ``floor``: gains below it are raised to it
+        of the rows (the last episodes; ``held_out``) are held out. ``floor``: gains below it are raised to it
         first (acting only asks which action beats greedy's; how much worse a bad action is does
         not matter, and it dominates the squared error). Returns (train, held-out) MSE in
         (bit/J)^2 of the targets fitted."""
@@ -152,7 +152,7 @@ class AdvantageHead:
         valid = m.astype(np.float32)
         self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
         X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
-        cut = int(0.9 * len(X))
+        cut = len(X) - int(held_out * len(X))
         gen = torch.Generator().manual_seed(seed)
         opt = torch.optim.Adam(self.net.parameters(), lr=1e-3)
 
@@ -167,7 +167,7 @@ class AdvantageHead:
                 opt.step()
         with torch.no_grad():
             tr = float(loss(torch.arange(cut))) * self.scale**2
-            ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2
+            ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2 if cut < len(X) else np.nan
         return tr, ho
 
     def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
