@@ -253,6 +253,32 @@ def choose_and_test(
     }
 
 
+def evaluate_heads(sc: Scenario, out: Path, margins: list[float], first: int, n: int) -> None:
+    """A fitted run's heads (``out``/heads.pt, its result.json settings) at every margin on
+    evaluation episodes first..first+n-1, paired by episode with greedy (same seeds, streams)."""
+    res = json.loads((out / "result.json").read_text())
+    state = torch.load(out / "heads.pt")
+    rule = res.get("rule", True)
+    heads = {}
+    for d, sd in state.items():  # nn.Sequential keys: 0 (in -> hidden), 2, 4 (hidden -> A)
+        (hidden, n_in), n_out = sd["net"]["0.weight"].shape, sd["net"]["4.weight"].shape[0]
+        heads[d] = AdvantageHead(n_in, n_out, hidden)
+        heads[d].load_state_dict(sd)
+    sim = Simulator(sc, batch_size=1, seed=0)
+    g = np.array(scores(sc, greedy(sim, res["seed"]), first, n))
+    rows = {"greedy": mean_ci(g).fmt()}
+    print(f"greedy (episodes {first}-{first + n - 1}): {mean_ci(g).fmt()}", flush=True)
+    for m in margins:
+        v = np.array(scores(sc, policy(sim, heads, m, res["seed"], rule), first, n))
+        ratio = mean_ci(v / g)
+        rows[str(m)] = {"mean": mean_ci(v).fmt(), "ratio": ratio.fmt(3),
+                        "better": int((v > g).sum()), "scores": v.tolist()}  # fmt: skip
+        print(f"margin {m:g}: {mean_ci(v).fmt()}  ratio {ratio.fmt(3)}  better in "
+              f"{int((v > g).sum())} of {n}", flush=True)  # fmt: skip
+    rows["greedy_scores"] = g.tolist()
+    (out / f"eval_{first}_{n}.json").write_text(json.dumps(rows, indent=1))
+
+
 def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
     """A collected ``data.npz`` (:func:`collect`'s columns per decision)."""
     if not path.exists():
@@ -290,6 +316,9 @@ def main() -> None:
     ap.add_argument("--pool", type=Path, nargs="*", default=[],
                     help="more run directories whose data.npz is added to the fit")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
+    ap.add_argument("--evaluate", type=int, nargs=2, default=None, metavar=("FIRST", "N"),
+                    help="no collection or fit: evaluate --out's heads at --margins on evaluation "
+                    "episodes FIRST..FIRST+N-1, paired with greedy (writes eval_FIRST_N.json)")
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
     if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
@@ -307,6 +336,9 @@ def main() -> None:
     if args.label_slots is not None and not 1 <= args.label_slots <= sc.T:
         raise SystemExit(f"rollout_distil: --label-slots={args.label_slots}: must be in [1, T={sc.T}]")
     out = args.out or Path("runs/distil") / f"s{args.seed}"
+    if args.evaluate is not None:
+        evaluate_heads(sc, out, args.margins, *args.evaluate)
+        return
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data_file = out / "data.npz"

@@ -5,6 +5,7 @@ exactly greedy (same evaluation streams)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED
@@ -164,3 +165,25 @@ def test_fit_with_a_floor_fits_the_raised_gains() -> None:
     assert abs(pred[:, 1].mean() + 10.0) < 3.0, pred[:, 1].mean()
     err = ((pred[:, 0] - np.maximum(g[:, 0], -10.0)) ** 2).mean()
     assert err < 0.05 * (np.maximum(g[:, 0], -10.0) ** 2).mean(), err
+
+
+def test_evaluate_reloads_the_saved_heads(tmp_path, monkeypatch) -> None:
+    """--evaluate: the heads saved by a run, reloaded, act as the fitted ones did (same scores at
+    the run's own margins) and at an unreachable margin are exactly greedy (ratio 1 in every
+    episode). Catches a reload with the wrong widths or without the fitted weights."""
+    import json
+    import sys
+
+    mod = _script()
+    out = tmp_path / "run"
+    argv = ["rollout_distil.py", "--seed", "1", "--episodes", "2", "--mc", "2", "--horizon", "2",
+            "--plan", "lt", "--epochs", "1", "--eval-episodes", "2", "--margins", "0",
+            "--out", str(out), "M=2", "N=4", "K=60", "W=900.0", "T=4"]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    mod.main()
+    res = json.loads((out / "result.json").read_text())
+    monkeypatch.setattr(sys, "argv", argv + ["--evaluate", "0", "2", "--margins", "0", "1e12"])
+    mod.main()
+    ev = json.loads((out / "eval_0_2.json").read_text())
+    assert np.mean(ev["0.0"]["scores"]) == pytest.approx(res["test_by_margin"]["0.0"], rel=1e-12)
+    assert ev["1000000000000.0"]["scores"] == ev["greedy_scores"] == res["greedy"]
