@@ -101,6 +101,26 @@ if [[ $stage == all || $stage == distil ]]; then
   python scripts/rollout_distil.py --seed 70 --episodes 3500 --label-slots 8 --mc 8 --plan dc --floor 50 \
     --margins 0 25 50 100 200 400 --out runs/distil_layouts_dc/s70
   wait
+  python scripts/rollout_distil.py --seed 61 --episodes 5000 --label-slots 8 --mc 8 --plan lt --floor 50 \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_lt/s61 &
+  python scripts/rollout_distil.py --seed 62 --episodes 5000 --label-slots 8 --mc 8 --plan lt --floor 50 \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_lt/s62
+  wait
+  python scripts/rollout_distil.py --seed 63 --episodes 5000 --label-slots 8 --mc 8 --plan lt --floor 50 \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_lt/s63 &
+  python scripts/rollout_distil.py --seed 64 --episodes 5000 --label-slots 8 --mc 8 --plan lt --floor 50 \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_lt/s64
+  wait
+  # The same data without the floor (a refit, about a minute), then 50 evaluation episodes.
+  for s in 60 61 62 63 64; do
+    mkdir -p runs/distil_layouts_lt_nf/s$s && cp runs/distil_layouts_lt/s$s/data.npz runs/distil_layouts_lt_nf/s$s/
+    python scripts/rollout_distil.py --seed $s --episodes 5000 --label-slots 8 --mc 8 --plan lt \
+      --margins 0 25 50 100 200 400 --out runs/distil_layouts_lt_nf/s$s
+    python scripts/rollout_distil.py --out runs/distil_layouts_lt_nf/s$s --evaluate 0 50 --margins 0 25 50 100
+  done
+  mkdir -p runs/distil_layouts_dc_nf/s70 && cp runs/distil_layouts_dc/s70/data.npz runs/distil_layouts_dc_nf/s70/
+  python scripts/rollout_distil.py --seed 70 --episodes 3500 --label-slots 8 --mc 8 --plan dc \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_dc_nf/s70
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
