@@ -187,3 +187,28 @@ def test_evaluate_reloads_the_saved_heads(tmp_path, monkeypatch) -> None:
     ev = json.loads((out / "eval_0_2.json").read_text())
     assert np.mean(ev["0.0"]["scores"]) == pytest.approx(res["test_by_margin"]["0.0"], rel=1e-12)
     assert ev["1000000000000.0"]["scores"] == ev["greedy_scores"] == res["greedy"]
+
+
+def test_distil_table_recomputes_the_seed_columns(tmp_path, monkeypatch, capsys) -> None:
+    """distil_table: per-seed columns read from the runs, the over-seeds row recomputed (mean
+    of 900 and 1000 is 950; the paired ratio of the wide set per seed, then over seeds)."""
+    import json
+    import sys
+
+    mod = load_script("distil_table")
+    for i, (v, w) in enumerate([(900.0, 1.0), (1000.0, 1.1)]):
+        run = tmp_path / f"s{i}"
+        run.mkdir()
+        res = {"seed": i, "margin": 25.0, "test": [v, v], "greedy": [950.0, 950.0],
+               "test_by_margin": {"0.0": v + 10}}  # fmt: skip
+        (run / "result.json").write_text(json.dumps(res))
+        ev = {"0.0": {"scores": [100.0 * w, 200.0 * w]}, "greedy_scores": [100.0, 200.0]}
+        (run / "eval_0_2.json").write_text(json.dumps(ev))
+    monkeypatch.setattr(sys, "argv", ["distil_table.py", str(tmp_path / "s0"),
+                                      str(tmp_path / "s1"), "--wide", "0", "2"])  # fmt: skip
+    mod.main()
+    out = capsys.readouterr().out.splitlines()
+    assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 1.000")
+    assert out[3].startswith("| 1 | 25 | 1000.0 | 1010.0 | 950.0 | 1.100")
+    assert out[4].startswith("| mean ± 95% CI over seeds | - | 950.0 ± ")
+    assert "| 960.0 ± " in out[4] and "| 1.050 ± " in out[4]

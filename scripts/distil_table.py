@@ -1,0 +1,62 @@
+"""The seeds table of distilled runs: per seed and over seeds (95% Student-t), greedy as the bar.
+
+    python scripts/distil_table.py runs/distil_layouts_lt_nf/s* [--margin 0] [--wide 0 50]
+
+Reads each run's ``result.json`` (the margin chosen on validation episodes 100-109, the
+evaluation episodes 0-9 at every margin, greedy on them) and, with ``--wide FIRST N``, its
+``eval_FIRST_N.json`` (``rollout_distil.py --evaluate``: more evaluation episodes, paired with
+greedy). Prints markdown: per seed the chosen margin, E^effi on episodes 0-9 at the chosen
+margin and at ``--margin``, and the paired ratio to greedy on the wide set at ``--margin``; then
+the mean and 95% Student-t interval over seeds of each column.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from rldc.analysis.stats import mean_ci
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--margin", type=float, default=0.0, help="the fixed margin reported")
+    ap.add_argument("--wide", type=int, nargs=2, default=None, metavar=("FIRST", "N"))
+    args = ap.parse_args()
+    key = str(float(args.margin))
+    cols: dict[str, list[float]] = {"chosen": [], "fixed": [], "greedy": [], "wide": []}
+    print(f"| seed | margin chosen on validation | E^effi at it, episodes 0-9 | E^effi at margin "
+          f"{args.margin:g}, episodes 0-9 | greedy, episodes 0-9 |"
+          + (f" paired ratio at margin {args.margin:g}, episodes {args.wide[0]}-"
+             f"{sum(args.wide) - 1} (better in) |" if args.wide else "")
+          + "\n|---|---|---|---|---|" + ("---|" if args.wide else ""))  # fmt: skip
+    for run in args.runs:
+        res = json.loads((run / "result.json").read_text())
+        chosen = float(np.mean(res["test"]))
+        fixed = float(res["test_by_margin"][key])
+        g = float(np.mean(res["greedy"]))
+        cols["chosen"].append(chosen)
+        cols["fixed"].append(fixed)
+        cols["greedy"].append(g)
+        row = f"| {res['seed']} | {res['margin']:g} | {chosen:.1f} | {fixed:.1f} | {g:.1f} |"
+        if args.wide:
+            ev = json.loads((run / f"eval_{args.wide[0]}_{args.wide[1]}.json").read_text())
+            v, gw = np.array(ev[key]["scores"]), np.array(ev["greedy_scores"])
+            r = mean_ci(v / gw)
+            cols["wide"].append(r.mean)
+            row += f" {r.fmt(3)} ({int((v > gw).sum())} of {len(v)}) |"
+        print(row)
+    over = "| mean ± 95% CI over seeds | - | " + " | ".join(
+        mean_ci(np.array(cols[c])).fmt() for c in ("chosen", "fixed", "greedy")
+    ) + " |"  # fmt: skip
+    if args.wide:
+        over += f" {mean_ci(np.array(cols['wide'])).fmt(3)} |"
+    print(over)
+
+
+if __name__ == "__main__":
+    main()
