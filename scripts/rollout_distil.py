@@ -143,10 +143,10 @@ class AdvantageHead:
         floor: float | None = None, held_out: float = 0.1,
     ) -> tuple[float, float]:  # fmt: skip
         """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
-        of the rows (the last episodes; ``held_out``) are held out. ``floor``: gains below it are raised to it
-        first (acting only asks which action beats greedy's; how much worse a bad action is does
-        not matter, and it dominates the squared error). Returns (train, held-out) MSE in
-        (bit/J)^2 of the targets fitted."""
+        of the rows (the last episodes; ``held_out``) are held out. ``floor``: gains below it are
+        raised to it first (acting only asks which action beats greedy's; how much worse a bad
+        action is does not matter, and it dominates the squared error). Returns (train,
+        held-out) MSE in (bit/J)^2 of the targets fitted."""
         if floor is not None:
             g = np.maximum(g, floor)
         valid = m.astype(np.float32)
@@ -304,10 +304,18 @@ def main() -> None:
     ap.add_argument("--rule", action=argparse.BooleanOptionalAction, default=True,
                     help="the heads also read greedy's action (rule_block)")  # fmt: skip
     ap.add_argument("--hidden", type=int, default=128, help="width of the heads' 2 layers")
-    ap.add_argument("--label-slots", type=int, default=None,
-                    help="label only this many random slots per greedy episode (collect)")
-    ap.add_argument("--floor", type=float, default=None,
-                    help="gains below -FLOOR are raised to -FLOOR before the fit (bit/J)")
+    ap.add_argument(
+        "--label-slots",
+        type=int,
+        default=None,
+        help="label only this many random slots per greedy episode (collect)",
+    )
+    ap.add_argument(
+        "--floor",
+        type=float,
+        default=None,
+        help="gains below -FLOOR are raised to -FLOOR before the fit (bit/J)",
+    )
     ap.add_argument("--plan", nargs="+", choices=DECIDED, default=list(DECIDED),
                     help="the decisions the collecting planner changes and labels")  # fmt: skip
     ap.add_argument("--learn", nargs="+", choices=DECIDED, default=None,
@@ -316,9 +324,15 @@ def main() -> None:
     ap.add_argument("--pool", type=Path, nargs="*", default=[],
                     help="more run directories whose data.npz is added to the fit")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
-    ap.add_argument("--evaluate", type=int, nargs=2, default=None, metavar=("FIRST", "N"),
-                    help="no collection or fit: evaluate --out's heads at --margins on evaluation "
-                    "episodes FIRST..FIRST+N-1, paired with greedy (writes eval_FIRST_N.json)")
+    ap.add_argument(
+        "--evaluate",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("FIRST", "N"),
+        help="no collection or fit: evaluate --out's heads at --margins on evaluation "
+        "episodes FIRST..FIRST+N-1, paired with greedy (writes eval_FIRST_N.json)",
+    )
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
     if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
@@ -334,7 +348,9 @@ def main() -> None:
     over = env_overrides(tuple(kv.split("=", 1)) for kv in args.env)
     sc = Scenario(**over)
     if args.label_slots is not None and not 1 <= args.label_slots <= sc.T:
-        raise SystemExit(f"rollout_distil: --label-slots={args.label_slots}: must be in [1, T={sc.T}]")
+        raise SystemExit(
+            f"rollout_distil: --label-slots={args.label_slots}: must be in [1, T={sc.T}]"
+        )
     out = args.out or Path("runs/distil") / f"s{args.seed}"
     if args.evaluate is not None:
         evaluate_heads(sc, out, args.margins, *args.evaluate)

@@ -21,10 +21,10 @@ computes the channels from the devices' exact positions, where an observation ho
 cell. With ``positions="cell"`` it does not: each future's copies place every device uniformly
 inside the small cell it is counted in (one draw per future, kept for the episode; devices off the
 lattice, which no UAV serves, keep their positions), so the channels follow from the counts an
-observation holds. The futures are shared by all candidates (common random numbers), so a candidate's gain
-over the base action is paired future by future; so are the base policy's tie-breaks in the
-rollouts (its uniform draws are drawn per future and repeated for every candidate,
-:class:`CommonDraws`).
+observation holds. The futures are shared by all candidates (common random numbers), so a
+candidate's gain over the base action is paired future by future; so are the base policy's
+tie-breaks in the rollouts (its uniform draws are drawn per future and repeated for every
+candidate, :class:`CommonDraws`).
 
 ER and AP are not changed: a return's cost (the swarm's lost slots, the recharge) lies beyond any
 short horizon, so short rollouts would send leaders home for the cheap slot.
