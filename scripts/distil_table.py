@@ -28,12 +28,13 @@ def main() -> None:
     ap.add_argument("--wide", type=int, nargs=2, default=None, metavar=("FIRST", "N"))
     args = ap.parse_args()
     key = str(float(args.margin))
-    cols: dict[str, list[float]] = {"chosen": [], "fixed": [], "greedy": [], "wide": []}
+    cols: dict[str, list[float]] = {"chosen": [], "fixed": [], "greedy": [], "wide": [], "wv": []}
+    gw_all = None
     print(f"| seed | margin chosen on validation | E^effi at it, episodes 0-9 | E^effi at margin "
           f"{args.margin:g}, episodes 0-9 | greedy, episodes 0-9 |"
-          + (f" paired ratio at margin {args.margin:g}, episodes {args.wide[0]}-"
-             f"{sum(args.wide) - 1} (better in) |" if args.wide else "")
-          + "\n|---|---|---|---|---|" + ("---|" if args.wide else ""))  # fmt: skip
+          + (f" E^effi at margin {args.margin:g}, episodes {args.wide[0]}-{sum(args.wide) - 1} |"
+             f" paired ratio to greedy there (better in) |" if args.wide else "")
+          + "\n|---|---|---|---|---|" + ("---|---|" if args.wide else ""))  # fmt: skip
     for run in args.runs:
         res = json.loads((run / "result.json").read_text())
         chosen = float(np.mean(res["test"]))
@@ -48,14 +49,21 @@ def main() -> None:
             v, gw = np.array(ev[key]["scores"]), np.array(ev["greedy_scores"])
             r = mean_ci(v / gw)
             cols["wide"].append(r.mean)
-            row += f" {r.fmt(3)} ({int((v > gw).sum())} of {len(v)}) |"
+            cols["wv"].append(float(v.mean()))
+            gw_all = gw
+            row += f" {v.mean():.1f} | {r.fmt(3)} ({int((v > gw).sum())} of {len(v)}) |"
         print(row)
     over = "| mean ± 95% CI over seeds | - | " + " | ".join(
         mean_ci(np.array(cols[c])).fmt() for c in ("chosen", "fixed", "greedy")
     ) + " |"  # fmt: skip
     if args.wide:
-        over += f" {mean_ci(np.array(cols['wide'])).fmt(3)} |"
+        over += (
+            f" {mean_ci(np.array(cols['wv'])).fmt()} | {mean_ci(np.array(cols['wide'])).fmt(3)} |"
+        )
     print(over)
+    if gw_all is not None:
+        print(f"\ngreedy on episodes {args.wide[0]}-{sum(args.wide) - 1}: {mean_ci(gw_all).fmt()} "
+              "(95% Student-t over the episodes)")  # fmt: skip
 
 
 if __name__ == "__main__":

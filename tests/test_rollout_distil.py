@@ -208,7 +208,8 @@ def test_distil_table_recomputes_the_seed_columns(tmp_path, monkeypatch, capsys)
                                       str(tmp_path / "s1"), "--wide", "0", "2"])  # fmt: skip
     mod.main()
     out = capsys.readouterr().out.splitlines()
-    assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 1.000")
-    assert out[3].startswith("| 1 | 25 | 1000.0 | 1010.0 | 950.0 | 1.100")
+    assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 150.0 | 1.000")
+    assert out[3].startswith("| 1 | 25 | 1000.0 | 1010.0 | 950.0 | 165.0 | 1.100")
     assert out[4].startswith("| mean ± 95% CI over seeds | - | 950.0 ± ")
-    assert "| 960.0 ± " in out[4] and "| 1.050 ± " in out[4]
+    assert "| 960.0 ± " in out[4] and "| 157.5 ± " in out[4] and "| 1.050 ± " in out[4]
+    assert out[-1].startswith("greedy on episodes 0-1: 150.0 ± ")
