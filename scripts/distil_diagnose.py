@@ -27,22 +27,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from rldc.run.seeds import decision_seed
+sys.path.insert(0, str(Path(__file__).absolute().parent))
+
+import rollout_distil as rd  # noqa: E402  (the script's head, data loader and agent rows)
+
+from rldc.run.seeds import decision_seed  # noqa: E402
 
 MARGINS = (0.0, 25.0, 50.0, 100.0, 200.0)
-
-
-def _rows(c: dict, idx: np.ndarray, rule: bool) -> tuple[np.ndarray, ...]:
-    """Agent-rows (x, gains, SEs, mask, greedy's action) of the slots ``idx``."""
-    k = c["x"].shape[1]
-    x = np.concatenate([c["x"], c["r"]], axis=-1) if rule else c["x"]
-    flat = [a[idx].reshape(len(idx) * k, -1) for a in (x, c["g"], c["s"], c["m"])]
-    return (*flat, c["a"][idx].reshape(-1))
 
 
 def measure(p: np.ndarray, g: np.ndarray, s: np.ndarray, m: np.ndarray, a: np.ndarray) -> dict:
@@ -76,13 +73,10 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    import rollout_distil as rd  # the script's head and data loader
-
     torch.set_num_threads(1)
     res = json.loads((args.run / "result.json").read_text())
+    if res.get("pool"):
+        raise SystemExit(f"distil_diagnose: {args.run} is a pooled fit; its episodes are unknown")
     d = args.decision or res["learn"][0]
     c = rd.load_data(args.run / "data.npz", res["rule"])[d]
     S = c["x"].shape[0]
@@ -97,8 +91,8 @@ def main() -> None:
     floor = None if args.floor is None else -args.floor
     print(f"{args.run} {d}: {S} slots, {n_ep} episodes (layouts), floor {args.floor}")
     for name, held in splits.items():
-        tr = _rows(c, np.flatnonzero(~held), res["rule"])
-        ho = _rows(c, np.flatnonzero(held), res["rule"])
+        tr = rd.agent_rows(c, res["rule"], np.flatnonzero(~held))
+        ho = rd.agent_rows(c, res["rule"], np.flatnonzero(held))
         h = rd.AdvantageHead(tr[0].shape[1], tr[1].shape[1], res["hidden"],
                              seed=decision_seed(args.seed, d))  # fmt: skip
         h.fit(tr[0], tr[1], tr[3], args.epochs, seed=args.seed, floor=floor, held_out=0.0)

@@ -118,10 +118,10 @@ def collect(
                 data[d]["a"].append(g.base[d])
             sim.step(actions)
             obs = sim.observe()
-        if log and (picks is None or (e + 1) % 100 == 0):
-            n = 1 if picks is None else 100
-            print(f"collect episode {e}: {time.perf_counter() - (t0 if n == 1 else t_start):.0f} s",
-                  flush=True)  # fmt: skip
+        if log and picks is None:  # whole episodes: each one's time
+            print(f"collect episode {e}: {time.perf_counter() - t0:.0f} s", flush=True)
+        elif log and (e + 1) % 100 == 0:  # labelled slots: the time so far, every 100 episodes
+            print(f"collect episode {e}: {time.perf_counter() - t_start:.0f} s", flush=True)
     return {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
 
 
@@ -279,6 +279,19 @@ def evaluate_heads(sc: Scenario, out: Path, margins: list[float], first: int, n:
     (out / f"eval_{first}_{n}.json").write_text(json.dumps(rows, indent=1))
 
 
+def agent_rows(
+    c: dict[str, np.ndarray], rule: bool, idx: np.ndarray | None = None
+) -> tuple[np.ndarray, ...]:
+    """One decision's collected columns (slots, agents, ...) as agent-rows of the slots ``idx``
+    (default all): inputs (the features, then the rule block with ``rule``), gains, their SEs,
+    masks (rows, A) and greedy's actions (rows,)."""
+    idx = np.arange(c["x"].shape[0]) if idx is None else idx
+    x = np.concatenate([c["x"], c["r"]], axis=-1) if rule else c["x"]
+    n = len(idx) * c["x"].shape[1]
+    flat = [a[idx].reshape(n, -1) for a in (x, c["g"], c["s"], c["m"])]
+    return (*flat, c["a"][idx].reshape(n))
+
+
 def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
     """A collected ``data.npz`` (:func:`collect`'s columns per decision)."""
     if not path.exists():
@@ -382,11 +395,8 @@ def main() -> None:
     if missing:
         raise SystemExit(f"rollout_distil: the data hold no gains of {missing} (see --plan)")
     for i, d in enumerate(args.learn):
-        c = data[d]
-        n_rows = c["x"].shape[0] * c["x"].shape[1]
-        x = (np.concatenate([c["x"], c["r"]], axis=-1) if args.rule else c["x"]).reshape(n_rows, -1)
-        g = c["g"].reshape(n_rows, -1)
-        m = c["m"].reshape(n_rows, -1)
+        x, g, _, m, _ = agent_rows(data[d], args.rule)
+        n_rows = len(x)
         heads[d] = AdvantageHead(
             x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d)
         )

@@ -168,12 +168,15 @@ class RolloutPlanner:
         return np.lexsort((rng.random(C), -counts))  # most requested first, ties at random
 
     def _load_devices(self, sim: Simulator) -> None:
-        """With ``positions="cell"``: when ``sim``'s devices are new (a new episode), draw each
-        future's device positions inside their small cells and place them in every row."""
+        """When ``sim``'s devices are new (a new episode), place them in every row of the batch:
+        as they are (``positions="exact"``), or drawn per future inside their small cells."""
         src = sim.device_pos[0]
         if self._dev_src is not None and np.array_equal(self._dev_src, src):
             return
         self._dev_src = src.copy()
+        if self.positions == "exact":
+            self.batch.set_devices(np.repeat(sim.device_pos[:1], self.batch.B, axis=0))
+            return
         sc, cell = self.sc, sim.device_cell[0]
         inside = cell >= 0
         ij = np.stack(np.divmod(np.maximum(cell, 0), sim.Gc), axis=-1)  # (K, 2) lattice indices
@@ -215,9 +218,8 @@ class RolloutPlanner:
         mc = self.mc
         rows = {k: np.repeat(v, mc, axis=0) for k, v in acts.items()}  # row = cand * mc + j
         b = self.batch
-        if self.positions == "cell":
-            self._load_devices(sim)
-        load_state(b, sim, devices=self.positions == "exact")
+        self._load_devices(sim)
+        load_state(b, sim, devices=False)
         self.policy.rng = CommonDraws(np.random.default_rng([self.seed, sim.t, mc]), mc)
         value = np.zeros(b.B)
         for h in range(H):
