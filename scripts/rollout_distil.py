@@ -24,6 +24,12 @@ The heads read the DQN features and, with ``--rule`` (the default), the rule blo
 cell), since the gains are relative to greedy's action. Re-running with the same ``--out`` reuses
 the collected ``data.npz`` (a new fit and evaluation, no new collection).
 
+``--workers W`` collects in W processes (contiguous blocks of episodes; the data are the same
+for any W: the played greedy's tie-breaks are one stream per episode, ``episode_rules_rng``;
+runs collected before this option used one stream per run, so their data differ from a re-run
+in those tie-breaks only). ``--evaluate FIRST N --with RUN ...`` evaluates ``--out``'s heads
+joined by other runs' heads of other decisions (say an LT run's and an FT run's together).
+
 Writes ``data.npz`` (the collected features and gains), ``heads.pt`` and ``result.json`` to
 ``--out`` and prints the numbers. This is a model-based learner: the collection uses the
 simulator as a model (copies of the current state with re-drawn futures), which the model-free
@@ -34,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import time
 from pathlib import Path
 
@@ -71,27 +78,58 @@ def rule_block(sim: Simulator, obs: dict, d: str) -> np.ndarray:
     return out
 
 
+def episode_rules_rng(seed: int, episode: int) -> np.random.Generator:
+    """The played greedy's tie-break generator in collected episode ``episode``: one stream per
+    episode, so the data do not depend on how the episodes are split among workers."""
+    return np.random.default_rng([seed, 1, episode])
+
+
 def collect(
     sc: Scenario, seed: int, episodes: int, horizon: int, mc: int, log: bool = True,
-    plan: tuple[str, ...] = DECIDED, label_slots: int | None = None,
+    plan: tuple[str, ...] = DECIDED, label_slots: int | None = None, workers: int = 1,
 ) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
     """Features, gains, masks and greedy actions of every agent-slot of the decisions in
     ``plan`` (module step 1); the planner changes only those (the others follow greedy).
     ``label_slots`` = k: greedy plays every episode and only k of its slots, drawn uniformly
     without replacement (``default_rng([seed, e, 5107])``), are labelled; the episode stops after
     the last of them. Many short labelled stretches of many layouts instead of whole episodes of
-    few: the devices are static within an episode, so an episode's slots share one layout."""
+    few: the devices are static within an episode, so an episode's slots share one layout.
+    ``workers`` > 1: contiguous blocks of episodes are collected by that many processes and
+    joined in episode order; every random stream is per episode (environment, tie-breaks, the
+    labelled slots) or per slot (the planner's futures), so the data are the same for any
+    ``workers``."""
+    if workers < 1:
+        raise ValueError(f"workers={workers!r}: must be >= 1")
+    blocks = [b for b in np.array_split(np.arange(episodes), workers) if b.size]
+    args = [(sc, seed, b.tolist(), horizon, mc, log, tuple(plan), label_slots) for b in blocks]
+    if len(blocks) == 1:
+        parts = [_collect_episodes(*args[0])]
+    else:
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+        with ctx.Pool(len(blocks)) as pool:
+            parts = pool.starmap(_collect_episodes, args)
+    return {d: {k: np.concatenate([p[d][k] for p in parts]) for k in COLS} for d in plan}
+
+
+def _collect_episodes(
+    sc: Scenario, seed: int, episodes: list[int], horizon: int, mc: int, log: bool,
+    plan: tuple[str, ...], label_slots: int | None,
+) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
+    """:func:`collect` of the training episodes ``episodes`` in one process."""
+    torch.set_num_threads(1)
     sim = Simulator(sc, batch_size=1, seed=0)
-    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(seed))
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=episode_rules_rng(seed, 0))
     planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed, decisions=plan)
     enc = FeatureEncoder(sim)
     side = sim.Gc if sc.flat else sc.G
     data: dict[str, dict[str, list]] = {d: {k: [] for k in COLS} for d in plan}
     t_start = time.perf_counter()
-    for e in range(episodes):
+    for n_done, e in enumerate(episodes, 1):
         t0 = time.perf_counter()
         obs = sim.reset(seed=seeds.train_seed(seed, e))
         greedy.reset()
+        greedy.rng = episode_rules_rng(seed, e)
         if label_slots is None:
             picks, last = None, sc.T - 1
         else:
@@ -120,8 +158,9 @@ def collect(
             obs = sim.observe()
         if log and picks is None:  # whole episodes: each one's time
             print(f"collect episode {e}: {time.perf_counter() - t0:.0f} s", flush=True)
-        elif log and (e + 1) % 100 == 0:  # labelled slots: the time so far, every 100 episodes
-            print(f"collect episode {e}: {time.perf_counter() - t_start:.0f} s", flush=True)
+        elif log and n_done % 100 == 0:  # labelled slots: the time so far, every 100 episodes
+            print(f"collect episode {e} ({n_done} of {len(episodes)} here): "
+                  f"{time.perf_counter() - t_start:.0f} s", flush=True)  # fmt: skip
     return {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
 
 
@@ -253,17 +292,44 @@ def choose_and_test(
     }
 
 
-def evaluate_heads(sc: Scenario, out: Path, margins: list[float], first: int, n: int) -> None:
-    """A fitted run's heads (``out``/heads.pt, its result.json settings) at every margin on
-    evaluation episodes first..first+n-1, paired by episode with greedy (same seeds, streams)."""
-    res = json.loads((out / "result.json").read_text())
-    state = torch.load(out / "heads.pt")
-    rule = res.get("rule", True)
+def load_heads(run: Path) -> tuple[dict[str, AdvantageHead], dict]:
+    """A fitted run's heads (``run``/heads.pt) and its result.json settings."""
+    for f in ("result.json", "heads.pt"):
+        if not (run / f).exists():
+            raise SystemExit(f"rollout_distil: no {f} in {run} (not a fitted run)")
+    res = json.loads((run / "result.json").read_text())
     heads = {}
-    for d, sd in state.items():  # nn.Sequential keys: 0 (in -> hidden), 2, 4 (hidden -> A)
+    for d, sd in torch.load(run / "heads.pt").items():  # nn.Sequential keys: 0, 2, 4
         (hidden, n_in), n_out = sd["net"]["0.weight"].shape, sd["net"]["4.weight"].shape[0]
         heads[d] = AdvantageHead(n_in, n_out, hidden)
         heads[d].load_state_dict(sd)
+    return heads, res
+
+
+def evaluate_heads(
+    sc: Scenario, out: Path, margins: list[float], first: int, n: int, more: list[Path] = (),
+) -> Path:  # fmt: skip
+    """A fitted run's heads (``out``/heads.pt, its result.json settings), joined by the heads of
+    the runs ``more`` (other decisions, the same ``rule``), at every margin on evaluation
+    episodes first..first+n-1, paired by episode with greedy (same seeds, streams; the tie-breaks
+    are ``out``'s seed's). Writes and returns ``out``/eval_FIRST_N.json, with ``+<name>`` of
+    every run of ``more`` before the suffix."""
+    heads, res = load_heads(out)
+    rule = res.get("rule", True)
+    source = dict.fromkeys(heads, str(out))
+    for run in more:
+        extra, r = load_heads(run)
+        if r.get("rule", True) != rule:
+            raise SystemExit(
+                f"rollout_distil: --with {run}: rule={r.get('rule', True)}, {out} has "
+                f"rule={rule}; the heads must read the same inputs"
+            )
+        both = sorted(set(extra) & set(heads))
+        if both:
+            raise SystemExit(f"rollout_distil: --with {run}: heads of {both} twice")
+        heads.update(extra)
+        source.update(dict.fromkeys(extra, str(run)))
+    print(f"heads: {sorted(heads)} (the rest follow greedy)", flush=True)
     sim = Simulator(sc, batch_size=1, seed=0)
     g = np.array(scores(sc, greedy(sim, res["seed"]), first, n))
     rows = {"greedy": mean_ci(g).fmt()}
@@ -276,7 +342,10 @@ def evaluate_heads(sc: Scenario, out: Path, margins: list[float], first: int, n:
         print(f"margin {m:g}: {mean_ci(v).fmt()}  ratio {ratio.fmt(3)}  better in "
               f"{int((v > g).sum())} of {n}", flush=True)  # fmt: skip
     rows["greedy_scores"] = g.tolist()
-    (out / f"eval_{first}_{n}.json").write_text(json.dumps(rows, indent=1))
+    rows["heads"] = source
+    path = out / f"eval_{first}_{n}{''.join(f'+{r.name}' for r in more)}.json"
+    path.write_text(json.dumps(rows, indent=1))
+    return path
 
 
 def agent_rows(
@@ -323,6 +392,8 @@ def main() -> None:
         default=None,
         help="label only this many random slots per greedy episode (collect)",
     )
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes collecting (the data do not depend on it)")  # fmt: skip
     ap.add_argument(
         "--floor",
         type=float,
@@ -346,10 +417,15 @@ def main() -> None:
         help="no collection or fit: evaluate --out's heads at --margins on evaluation "
         "episodes FIRST..FIRST+N-1, paired with greedy (writes eval_FIRST_N.json)",
     )
+    ap.add_argument("--with", dest="more", type=Path, nargs="+", default=[],
+                    help="with --evaluate: add these fitted runs' heads (other decisions) to "
+                    "--out's")  # fmt: skip
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
     if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
         raise SystemExit("rollout_distil: --horizon >= 1, --mc >= 2, --epochs, --hidden >= 1")
+    if args.workers < 1:
+        raise SystemExit(f"rollout_distil: --workers={args.workers}: must be >= 1")
     if args.floor is not None and args.floor < 0:
         raise SystemExit("rollout_distil: --floor must be >= 0 (gains below -FLOOR are raised)")
     if args.episodes < 2 and not (args.episodes == 0 and args.pool):
@@ -366,8 +442,10 @@ def main() -> None:
         )
     out = args.out or Path("runs/distil") / f"s{args.seed}"
     if args.evaluate is not None:
-        evaluate_heads(sc, out, args.margins, *args.evaluate)
+        evaluate_heads(sc, out, args.margins, *args.evaluate, more=args.more)
         return
+    if args.more:
+        raise SystemExit("rollout_distil: --with needs --evaluate")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data_file = out / "data.npz"
@@ -378,7 +456,7 @@ def main() -> None:
         print(f"loaded {data_file}")
     else:
         data = collect(sc, args.seed, args.episodes, args.horizon, args.mc, plan=tuple(args.plan),
-                       label_slots=args.label_slots)  # fmt: skip
+                       label_slots=args.label_slots, workers=args.workers)  # fmt: skip
         tmp = out / "data.tmp.npz"
         np.savez_compressed(tmp, **{f"{d}_{k}": v for d, c in data.items() for k, v in c.items()})
         tmp.replace(data_file)
@@ -413,7 +491,7 @@ def main() -> None:
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
         "rule": args.rule, "hidden": args.hidden, "learn": args.learn,
         "pool": [str(p) for p in args.pool], "label_slots": args.label_slots,
-        "floor": args.floor,
+        "floor": args.floor, "workers": args.workers,
         **choose_and_test(sc, heads, args.margins, args.seed, args.eval_episodes, args.rule),
     }  # fmt: skip
     res["wall_s"] = time.perf_counter() - t0

@@ -136,12 +136,13 @@ def test_collect_with_label_slots_labels_k_slots_of_greedys_episodes() -> None:
         assert c["g"].shape[0] == 3 * 2, d
         assert (np.take_along_axis(c["g"], c["a"][..., None], axis=-1) == 0).all(), d
     sim = Simulator(sc, batch_size=1, seed=0)
-    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.rules_rng(0))
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng(0))
     enc = FeatureEncoder(sim)
     rows = []
     for e in range(3):
         obs = sim.reset(seed=seeds.train_seed(0, e))
         greedy.reset()
+        greedy.rng = np.random.default_rng([0, 1, e])  # one tie-break stream per episode
         picks = sorted(np.random.default_rng([0, e, 5107]).choice(sc.T, 2, False))
         for t in range(max(picks) + 1):
             base, _ = greedy.act(obs, 0.0)
@@ -150,6 +151,24 @@ def test_collect_with_label_slots_labels_k_slots_of_greedys_episodes() -> None:
             sim.step(base)
             obs = sim.observe()
     np.testing.assert_array_equal(data["lt"]["x"], np.stack(rows))
+
+
+def test_collect_with_workers_gives_the_same_data_as_one_process() -> None:
+    """workers=2 splits the episodes between two processes; the data (every column, in episode
+    order) equal one process's. Catches a stream shared across episodes (tie-breaks) or blocks
+    joined out of order."""
+    mod = _script()
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=6)
+    kw = dict(seed=3, episodes=5, horizon=2, mc=2, log=False, plan=("lt", "ft"), label_slots=3)
+    one = mod.collect(sc, workers=1, **kw)
+    two = mod.collect(sc, workers=2, **kw)
+    three = mod.collect(sc, workers=7, **kw)  # more workers than episodes: 5 blocks
+    for d in ("lt", "ft"):
+        for k in mod.COLS:
+            np.testing.assert_array_equal(one[d][k], two[d][k], err_msg=f"{d} {k}")
+            np.testing.assert_array_equal(one[d][k], three[d][k], err_msg=f"{d} {k}")
+    with pytest.raises(ValueError, match="workers=0"):
+        mod.collect(sc, workers=0, **kw)
 
 
 def test_fit_with_a_floor_fits_the_raised_gains() -> None:
@@ -187,6 +206,41 @@ def test_evaluate_reloads_the_saved_heads(tmp_path, monkeypatch) -> None:
     ev = json.loads((out / "eval_0_2.json").read_text())
     assert np.mean(ev["0.0"]["scores"]) == pytest.approx(res["test_by_margin"]["0.0"], rel=1e-12)
     assert ev["1000000000000.0"]["scores"] == ev["greedy_scores"] == res["greedy"]
+
+
+def test_evaluate_with_joins_another_runs_heads(tmp_path, monkeypatch) -> None:
+    """--with: an LT run's heads joined by an FT run's act together (both heads in the record,
+    scores differ from each alone); a run with the same decision or other inputs is refused.
+    Catches the extra heads being loaded but not acting (scores equal to the LT run alone)."""
+    import json
+    import sys
+
+    mod = _script()
+    base = ["rollout_distil.py", "M=2", "N=4", "K=60", "W=900.0", "T=4", "--episodes", "2",
+            "--mc", "2", "--horizon", "2", "--epochs", "1", "--eval-episodes", "2"]  # fmt: skip
+    runs = {}
+    for name, d, extra in (("lt", "lt", []), ("ft", "ft", []), ("ft2", "ft", []),
+                           ("ftn", "ft", ["--no-rule"])):  # fmt: skip
+        runs[name] = tmp_path / name
+        argv = base + ["--seed", "1", "--plan", d, "--margins", "0", "--out", str(runs[name]),
+                       *extra]  # fmt: skip
+        monkeypatch.setattr(sys, "argv", argv)
+        mod.main()
+    ev_args = ["--evaluate", "0", "2", "--margins", "0", "--out", str(runs["lt"])]
+    monkeypatch.setattr(sys, "argv", base + ev_args)
+    mod.main()
+    monkeypatch.setattr(sys, "argv", base + ev_args + ["--with", str(runs["ft"])])
+    mod.main()
+    alone = json.loads((runs["lt"] / "eval_0_2.json").read_text())
+    joined = json.loads((runs["lt"] / "eval_0_2+ft.json").read_text())
+    assert joined["heads"] == {"lt": str(runs["lt"]), "ft": str(runs["ft"])}
+    assert joined["greedy_scores"] == alone["greedy_scores"]
+    assert joined["0.0"]["scores"] != alone["0.0"]["scores"]
+    for bad, msg in (([str(runs["ft"]), str(runs["ft2"])], "heads of \\['ft'\\] twice"),
+                     ([str(runs["ftn"])], "rule=False")):  # fmt: skip
+        monkeypatch.setattr(sys, "argv", base + ev_args + ["--with", *bad])
+        with pytest.raises(SystemExit, match=msg):
+            mod.main()
 
 
 def test_distil_table_recomputes_the_seed_columns(tmp_path, monkeypatch, capsys) -> None:
