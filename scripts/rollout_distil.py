@@ -46,36 +46,22 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 
+from rldc.algos.advantage import rule_block
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED, RolloutPlanner
-from rldc.algos.rules import RULES
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.envs.features import FeatureEncoder
+from rldc.learners.distilled import AdvantageHead, load_heads
 from rldc.model.scenario import Scenario
 from rldc.run import seeds
 from rldc.run.experiment import evaluate
-from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
-from rldc.sim.simulator import STEPS, Simulator
+from rldc.sim.plan import leader_next_cell, with_plan
+from rldc.sim.simulator import Simulator
 
 COLS = ("x", "r", "g", "s", "m", "a")  # features, rule block, gains, their SEs, mask, greedy
 VALIDATION_FIRST = 100  # evaluation episodes 100.. choose the margin; 0..9 report
-
-
-def rule_block(sim: Simulator, obs: dict, d: str) -> np.ndarray:
-    """What the advantage is relative to, as features (B, n_agents, A + 1): the one-hot of the
-    greedy rule's action (ties broken by a fixed generator, so collection and acting agree) and,
-    for FT, how many other followers' greedy targets are the same small cell (0 elsewhere)."""
-    a = RULES[d][GUIDE_RULES[d]](sim, obs, np.random.default_rng(0))
-    out = np.zeros((*a.shape, sim.sc.action_counts[d] + 1), dtype=np.float32)
-    np.put_along_axis(out, a[..., None], 1.0, axis=-1)
-    if d == "ft":
-        _, cell = planned_cells(obs, sim.L, sim.sc.flat)
-        tgt = cell + STEPS[a]
-        out[..., -1] = (tgt[:, :, None] == tgt[:, None, :]).all(axis=-1).sum(axis=-1) - 1
-    return out
 
 
 def episode_rules_rng(seed: int, episode: int) -> np.random.Generator:
@@ -164,73 +150,6 @@ def _collect_episodes(
     return {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
 
 
-class AdvantageHead:
-    """A decision's learned advantage over the heuristic: an MLP features -> gain per action
-    (bit/J over the planner's horizon), with the learner interface the coordinator's anchored
-    acting needs (``q_values``, ``act``; ``update`` learns nothing)."""
-
-    def __init__(self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0) -> None:
-        torch.manual_seed(seed)
-        self.net = nn.Sequential(
-            nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-            nn.Linear(hidden, n_actions),
-        )  # fmt: skip
-        self.scale = 1.0  # targets are divided by it while fitting
-
-    def fit(
-        self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int,
-        floor: float | None = None, held_out: float = 0.1,
-    ) -> tuple[float, float]:  # fmt: skip
-        """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
-        of the rows (the last episodes; ``held_out``) are held out. ``floor``: gains below it are
-        raised to it first (acting only asks which action beats greedy's; how much worse a bad
-        action is does not matter, and it dominates the squared error). Returns (train,
-        held-out) MSE in (bit/J)^2 of the targets fitted."""
-        if floor is not None:
-            g = np.maximum(g, floor)
-        valid = m.astype(np.float32)
-        self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
-        X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
-        cut = len(X) - int(held_out * len(X))
-        gen = torch.Generator().manual_seed(seed)
-        opt = torch.optim.Adam(self.net.parameters(), lr=1e-3)
-
-        def loss(i: torch.Tensor) -> torch.Tensor:
-            err = (self.net(X[i]) - Y[i]) ** 2 * V[i]
-            return err.sum() / V[i].sum().clamp(min=1.0)
-
-        for _ in range(epochs):
-            for i in torch.randperm(cut, generator=gen).split(256):
-                opt.zero_grad()
-                loss(i).backward()
-                opt.step()
-        with torch.no_grad():
-            tr = float(loss(torch.arange(cut))) * self.scale**2
-            ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2 if cut < len(X) else np.nan
-        return tr, ho
-
-    def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            q = self.net(torch.from_numpy(np.array(state, dtype=np.float32))).numpy() * self.scale
-        return np.where(mask, q, -np.inf)
-
-    def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float) -> np.ndarray:
-        return self.q_values(state, mask).argmax(axis=-1)
-
-    def update(self, *args, **kwargs) -> dict[str, float]:
-        return {}
-
-    def size(self) -> int:
-        return sum(p.numel() for p in self.net.parameters())
-
-    def state_dict(self) -> dict:
-        return {"net": self.net.state_dict(), "scale": self.scale}
-
-    def load_state_dict(self, d: dict) -> None:
-        self.net.load_state_dict(d["net"])
-        self.scale = float(d["scale"])
-
-
 def policy(
     sim: Simulator, heads: dict[str, AdvantageHead], margin: float, seed: int, rule: bool = True
 ) -> Coordinator:
@@ -292,18 +211,12 @@ def choose_and_test(
     }
 
 
-def load_heads(run: Path) -> tuple[dict[str, AdvantageHead], dict]:
+def load_run(run: Path) -> tuple[dict[str, AdvantageHead], dict]:
     """A fitted run's heads (``run``/heads.pt) and its result.json settings."""
     for f in ("result.json", "heads.pt"):
         if not (run / f).exists():
             raise SystemExit(f"rollout_distil: no {f} in {run} (not a fitted run)")
-    res = json.loads((run / "result.json").read_text())
-    heads = {}
-    for d, sd in torch.load(run / "heads.pt").items():  # nn.Sequential keys: 0, 2, 4
-        (hidden, n_in), n_out = sd["net"]["0.weight"].shape, sd["net"]["4.weight"].shape[0]
-        heads[d] = AdvantageHead(n_in, n_out, hidden)
-        heads[d].load_state_dict(sd)
-    return heads, res
+    return load_heads(run / "heads.pt"), json.loads((run / "result.json").read_text())
 
 
 def evaluate_heads(
@@ -314,11 +227,11 @@ def evaluate_heads(
     episodes first..first+n-1, paired by episode with greedy (same seeds, streams; the tie-breaks
     are ``out``'s seed's). Writes and returns ``out``/eval_FIRST_N.json, with ``+<name>`` of
     every run of ``more`` before the suffix."""
-    heads, res = load_heads(out)
+    heads, res = load_run(out)
     rule = res.get("rule", True)
     source = dict.fromkeys(heads, str(out))
     for run in more:
-        extra, r = load_heads(run)
+        extra, r = load_run(run)
         if r.get("rule", True) != rule:
             raise SystemExit(
                 f"rollout_distil: --with {run}: rule={r.get('rule', True)}, {out} has "

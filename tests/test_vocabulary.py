@@ -121,6 +121,7 @@ BAD = {  # one out-of-range value per setting of every learner kind
     "replay_ratio": 0.0, "target_tau": 0.0, "target_update_every": 0, "grad_clip": -1.0,
     "huber_delta": 0.0, "double": "yes", "dueling": 2, "reward_scale": float("nan"),
     "storage": "disk", "view": -1, "reward_norm": "max", "checkpoint_replay": "no", "anchor": -0.5,
+    "heads": "",
 }  # fmt: skip
 
 

@@ -12,11 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["DQNConfig", "LEARNERS", "LearnerConfig", "TabularConfig", "learner_config"]
+__all__ = [
+    "DQNConfig", "DistilledConfig", "LEARNERS", "LearnerConfig", "TabularConfig", "learner_config",
+]  # fmt: skip
 
 Q_OVER = ("independent", "joint")
 TABULAR_STATES = ("printed", "local")  # rldc.algos.states.STATE_FNS
@@ -173,8 +176,39 @@ class DQNConfig(LearnerConfig):
         return DQNFactory(self, seed_of, device)
 
 
+@dataclass
+class DistilledConfig(LearnerConfig):
+    """Distilled RLDC (docs/comparison.md): heads of a learned advantage over greedy, fitted
+    offline by ``scripts/rollout_distil.py`` and played here (:mod:`rldc.learners.distilled`).
+    ``anchor`` is the acting margin (bit/J over the planner's horizon; 0: the heads' argmax)."""
+
+    kind: str = "distilled"
+    heads: str = ""  # a heads.pt of scripts/rollout_distil.py, or its run directory
+
+    def validate(self) -> None:
+        super().validate()
+        if not isinstance(self.heads, str) or not self.heads:
+            _bad("heads", self.heads, "the path of a heads.pt of scripts/rollout_distil.py")
+        p = Path(self.heads)
+        if not (p / "heads.pt" if p.is_dir() else p).is_file():
+            _bad("heads", self.heads, "an existing heads.pt (or a run directory holding one)")
+
+    def decisions(self) -> list[str]:
+        """The decisions ``heads`` holds a head of (reads the file)."""
+        from rldc.learners.distilled import load_heads
+
+        return sorted(load_heads(self.heads))
+
+    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
+        from rldc.learners.distilled import DistilledFactory
+
+        return DistilledFactory(self)
+
+
 #: learner.kind -> its settings (and Hydra schema).
-LEARNERS: dict[str, type[LearnerConfig]] = {"tabular": TabularConfig, "dqn": DQNConfig}
+LEARNERS: dict[str, type[LearnerConfig]] = {
+    "tabular": TabularConfig, "dqn": DQNConfig, "distilled": DistilledConfig,
+}  # fmt: skip
 
 
 def learner_config(settings: Mapping[str, Any] | LearnerConfig) -> LearnerConfig:

@@ -16,7 +16,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from rldc.learners.config import LEARNERS, TabularConfig, learner_config
+from rldc.learners.config import LEARNERS, DistilledConfig, TabularConfig, learner_config
 from rldc.model.decisions import (
     DECISIONS,
     ROLLOUT_DECISIONS,
@@ -172,12 +172,42 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
     except ValueError as err:
         raise ConfigError(str(err)) from None
     try:
-        learner_config(lr)
+        lc = learner_config(lr)
     except ValueError as err:
         raise ConfigError(f"learner.{err}") from None
     check_plan(c)
-    scenario_from_cfg(c)
+    sc = scenario_from_cfg(c)
+    if isinstance(lc, DistilledConfig):
+        check_distilled(lc, al, sc)
     return c
+
+
+def check_distilled(lc: DistilledConfig, al: dict[str, Any], sc: Scenario) -> None:
+    """``learner=distilled``: every learned decision has a head in ``learner.heads`` that fits
+    this scenario (its inputs and actions)."""
+    from rldc.learners.distilled import DistilledFactory
+    from rldc.model.decisions import decisions_of
+    from rldc.sim.simulator import Simulator
+
+    try:
+        factory = DistilledFactory(lc)
+    except ValueError as err:
+        raise ConfigError(f"learner.{err}") from None
+    held = sorted(factory.heads)
+    learned = [d for d in DECISIONS if al[d] == "learn"]
+    missing = [d for d in learned if d not in held]
+    if missing:
+        _fail(f"algo.{missing[0]}", "learn",
+              f"a rule: learner.heads holds heads of {held} only")  # fmt: skip
+    if not learned:
+        raise ConfigError(f"algo: learner=distilled needs a learned decision (algo.<d>=learn) "
+                          f"among the heads' {held}")  # fmt: skip
+    sim, dec = Simulator(sc, batch_size=1, seed=0), decisions_of(sc)
+    for d in learned:
+        try:
+            factory(dec[d], sim)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
 
 
 def check_plan(c: dict[str, Any]) -> None:

@@ -1,0 +1,178 @@
+"""Distilled RLDC: per-decision networks of a learned advantage over the greedy heuristic.
+
+``scripts/rollout_distil.py`` fits them: the rollout planner (:mod:`rldc.algos.rollout`) labels
+every valid action of an agent with its paired gain over greedy's action (bit/J summed over the
+planner's horizon), and one :class:`AdvantageHead` per decision, shared by that decision's agents,
+regresses those gains on the agent's DQN features (:mod:`rldc.envs.features`) and, optionally,
+the rule block (:func:`rldc.algos.advantage.rule_block`: what the gains are relative to).
+Acting needs no rollouts: an agent takes its head's argmax, or with ``learner.anchor`` = m > 0
+keeps greedy's action unless the best action's predicted gain beats greedy's by more than m.
+
+``learner=distilled learner.heads=<heads.pt>`` (:class:`DistilledFactory`) plays such heads in
+the app; the decisions without a head follow their rules (``algo=distilled``: greedy's). The
+heads do not learn in the app (``update`` is a no-op): they are fitted offline.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rldc.algos.advantage import rule_block
+from rldc.envs.features import FeatureEncoder
+from rldc.learners.config import DistilledConfig
+
+__all__ = ["AdvantageHead", "DistilledFactory", "load_heads"]
+
+
+class AdvantageHead:
+    """A decision's learned advantage over the heuristic: an MLP features -> gain per action
+    (bit/J over the planner's horizon), with the learner interface of the coordinator
+    (``q_values``, ``act``; ``update`` learns nothing)."""
+
+    def __init__(self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0) -> None:
+        torch.manual_seed(seed)
+        self.net = nn.Sequential(
+            nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, n_actions),
+        )  # fmt: skip
+        self.scale = 1.0  # targets are divided by it while fitting
+
+    @property
+    def n_in(self) -> int:
+        return int(self.net[0].in_features)
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.net[-1].out_features)
+
+    def fit(
+        self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int,
+        floor: float | None = None, held_out: float = 0.1,
+    ) -> tuple[float, float]:  # fmt: skip
+        """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
+        of the rows (the last episodes; ``held_out``) are held out. ``floor``: gains below it are
+        raised to it first (acting only asks which action beats greedy's; how much worse a bad
+        action is does not matter, and it dominates the squared error). Returns (train,
+        held-out) MSE in (bit/J)^2 of the targets fitted."""
+        if floor is not None:
+            g = np.maximum(g, floor)
+        valid = m.astype(np.float32)
+        self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
+        X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
+        cut = len(X) - int(held_out * len(X))
+        gen = torch.Generator().manual_seed(seed)
+        opt = torch.optim.Adam(self.net.parameters(), lr=1e-3)
+
+        def loss(i: torch.Tensor) -> torch.Tensor:
+            err = (self.net(X[i]) - Y[i]) ** 2 * V[i]
+            return err.sum() / V[i].sum().clamp(min=1.0)
+
+        for _ in range(epochs):
+            for i in torch.randperm(cut, generator=gen).split(256):
+                opt.zero_grad()
+                loss(i).backward()
+                opt.step()
+        with torch.no_grad():
+            tr = float(loss(torch.arange(cut))) * self.scale**2
+            ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2 if cut < len(X) else np.nan
+        return tr, ho
+
+    def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False."""
+        with torch.no_grad():
+            q = self.net(torch.from_numpy(np.array(state, dtype=np.float32))).numpy() * self.scale
+        return np.where(mask, q, -np.inf)
+
+    def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float = 0.0) -> np.ndarray:
+        """The argmax of the valid predicted gains (no exploration: the heads are fitted)."""
+        return self.q_values(state, mask).argmax(axis=-1)
+
+    def update(self, *args: Any, **kwargs: Any) -> dict[str, float]:
+        return {}
+
+    def size(self) -> int:
+        return sum(p.numel() for p in self.net.parameters())
+
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "scale": self.scale}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.net.load_state_dict(d["net"])
+        self.scale = float(d["scale"])
+
+
+def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
+    """The heads of a ``heads.pt`` (decision -> state_dict, as ``rollout_distil.py`` saves them),
+    their widths read from the weights. ValueError when the file is missing or not such a file."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "heads.pt"
+    if not p.is_file():
+        raise ValueError(f"heads={str(path)!r}: must be a heads.pt of scripts/rollout_distil.py "
+                         "(or its run directory); no such file")  # fmt: skip
+    try:
+        state = torch.load(p, weights_only=True)
+        heads = {}
+        for d, sd in state.items():  # nn.Sequential keys: 0 (in -> hidden), 2, 4 (hidden -> A)
+            (hidden, n_in), n_out = sd["net"]["0.weight"].shape, sd["net"]["4.weight"].shape[0]
+            heads[d] = AdvantageHead(n_in, n_out, hidden)
+            heads[d].load_state_dict(sd)
+    except Exception as err:  # noqa: BLE001 - pickle, key and shape errors alike: one line
+        raise ValueError(f"heads={str(path)!r}: not a heads.pt of scripts/rollout_distil.py "
+                         f"({type(err).__name__})") from None  # fmt: skip
+    return heads
+
+
+class DistilledFactory:
+    """The learners of ``learner=distilled``: the heads of ``cfg.heads``, one per learned
+    decision. A head reads the DQN features of its decision, followed by the rule block where
+    its input width says so (``rollout_distil.py --rule``, the default)."""
+
+    def __init__(self, cfg: DistilledConfig) -> None:
+        self.cfg = cfg
+        self.heads = load_heads(cfg.heads)
+        self._enc: dict[int, tuple[Any, FeatureEncoder]] = {}
+
+    def encoder(self, sim: Any) -> FeatureEncoder:
+        """The feature encoder of ``sim`` (built once per simulator: training and evaluation)."""
+        hit = self._enc.get(id(sim))
+        if hit is None or hit[0] is not sim:
+            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim))
+        return hit[1]
+
+    def _reads_rule(self, d: str, sim: Any) -> bool:
+        """Whether head ``d`` reads the rule block (its width: features, or features + A + 1)."""
+        f, a = self.encoder(sim).dims[d], sim.sc.action_counts[d]
+        n = self.heads[d].n_in
+        if n not in (f, f + a + 1):
+            raise ValueError(f"learner.heads={self.cfg.heads!r}: head {d!r} reads {n} inputs; "
+                             f"this scenario's {d} features are {f} (+{a + 1} with the rule "
+                             "block): fitted on another scenario")  # fmt: skip
+        return n != f
+
+    def state_fn(self, obs: dict, sim: Any, role: str | None = None) -> dict[str, np.ndarray]:
+        """Per-decision inputs (B, n_agents, F): the features, then the rule block for the
+        decisions whose head reads it."""
+        out = self.encoder(sim)(obs, role)
+        return {d: np.concatenate([x, rule_block(sim, obs, d)], axis=-1)
+                if d in self.heads and self._reads_rule(d, sim) else x
+                for d, x in out.items()}  # fmt: skip
+
+    def __call__(self, decision: Any, sim: Any) -> AdvantageHead:
+        d = decision.name
+        if d not in self.heads:
+            raise ValueError(f"learner.heads={self.cfg.heads!r}: holds no head of {d!r} (it "
+                             f"holds {sorted(self.heads)}); set algo.{d} to a rule")  # fmt: skip
+        head = self.heads[d]
+        if head.n_actions != decision.n_actions:
+            raise ValueError(
+                f"learner.heads={self.cfg.heads!r}: head {d!r} has {head.n_actions} actions, "
+                f"this scenario {decision.n_actions}"
+            )
+        self._reads_rule(d, sim)
+        return head

@@ -1,0 +1,103 @@
+"""``learner=distilled``: heads fitted offline by scripts/rollout_distil.py, played by the app.
+Its evaluation equals the script's own evaluation of the same heads (the same seeds and streams,
+another code path: the script's coordinator against the app's factory); bad heads settings fail
+with the key."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rldc.learners.config import DistilledConfig, learner_config
+from rldc.run.config import ConfigError, validate
+from rldc.run.experiment import evaluate_run, train
+
+from .conftest import load_script
+
+ENV = ["M=2", "N=4", "K=60", "W=900.0", "T=10"]  # env=tiny with train.slots=10
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory) -> dict[str, Path]:
+    """Two fitted runs on the tiny scenario: LT + FT heads (with the rule block) and an LT head
+    without it; each evaluated by the script on evaluation episodes 0-1 at margins 0 and 1e12."""
+    mod = load_script("rollout_distil")
+    root = tmp_path_factory.mktemp("distil")
+    runs = {"ltft": (["--plan", "lt", "ft"], root / "ltft"),
+            "norule": (["--plan", "lt", "--no-rule"], root / "norule")}  # fmt: skip
+    old = sys.argv
+    try:
+        for extra, out in runs.values():
+            base = ["rollout_distil.py", *ENV, "--seed", "2", "--episodes", "2", "--mc", "2",
+                    "--horizon", "2", "--epochs", "2", "--eval-episodes", "2", "--out", str(out),
+                    *extra]  # fmt: skip
+            sys.argv = [*base, "--margins", "0"]
+            mod.main()
+            sys.argv = [*base, "--evaluate", "0", "2", "--margins", "0", "1e12"]
+            mod.main()
+    finally:
+        sys.argv = old
+    return {k: out for k, (_, out) in runs.items()}
+
+
+def _script_scores(run: Path, margin: str) -> list[float]:
+    return json.loads((run / "eval_0_2.json").read_text())[margin]["scores"]
+
+
+@pytest.mark.parametrize("run, learn", [("ltft", ("lt", "ft")), ("norule", ("lt",))])
+def test_app_evaluation_equals_the_scripts(make_cfg, fitted, tmp_path, run, learn) -> None:
+    """The app's evaluation of the heads (margin 0: their argmax) equals the script's; at an
+    unreachable margin (learner.anchor) it is greedy's. The evaluation follows a training
+    episode, so it also catches heads that change in training (update must learn nothing), and
+    the app's inputs missing the rule block (or adding it to a head fitted without)."""
+    heads = fitted[run]
+    over = [f"learner.heads={heads / 'heads.pt'}", *(f"algo.{d}=learn" for d in learn)]
+    c = validate(make_cfg("algo=distilled", "learner=distilled", "train.episodes=1",
+                          "eval.every=1", *over))  # fmt: skip
+    summary = train(c, tmp_path / "run")
+    np.testing.assert_allclose(summary["eval_ee"], _script_scores(heads, "0.0"), rtol=1e-12)
+    greedy = json.loads((heads / "eval_0_2.json").read_text())["greedy_scores"]
+    assert not np.allclose(summary["eval_ee"], greedy)  # the heads changed something
+    c = validate(make_cfg("algo=distilled", "learner=distilled", "train.episodes=1",
+                          "eval.every=1", "learner.anchor=1e12", *over))  # fmt: skip
+    np.testing.assert_allclose(train(c, tmp_path / "anchored")["eval_ee"], greedy, rtol=1e-12)
+    # rldc-eval of the saved run plays the same heads again
+    ev = evaluate_run(tmp_path / "run", episodes=2)["eval_ee"]
+    np.testing.assert_allclose(ev, _script_scores(heads, "0.0"), rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        (
+            "learner.heads=/no/such/heads.pt",
+            r"learner\.heads='/no/such/heads\.pt': must be an "
+            "existing heads\\.pt",
+        ),
+        (
+            "algo.dc=learn",
+            r"algo\.dc='learn': must be a rule: learner\.heads holds heads of "
+            r"\['ft', 'lt'\] only",
+        ),
+        ("algo.lt=greedy algo.ft=greedy", r"algo: learner=distilled needs a learned decision"),
+        ("env.C=12", r"learner\.heads=.*head 'lt' reads \d+ inputs; this scenario's lt features"),
+    ],
+)
+def test_bad_heads_settings_refused_with_the_key(make_cfg, fitted, override, match) -> None:
+    path = fitted["ltft"] / "heads.pt"
+    with pytest.raises(ConfigError, match=match):
+        validate(make_cfg("algo=distilled", "learner=distilled", f"learner.heads={path}",
+                          "algo.ft=learn", *override.split()))  # fmt: skip
+
+
+def test_heads_setting_required_and_file_checked(tmp_path) -> None:
+    with pytest.raises(ValueError, match=r"heads='': must be the path of a heads\.pt"):
+        DistilledConfig()
+    junk = tmp_path / "heads.pt"
+    junk.write_text("not a torch file")
+    with pytest.raises(ValueError, match=r"not a heads\.pt of scripts/rollout_distil\.py"):
+        learner_config({"kind": "distilled", "heads": str(tmp_path)}).decisions()
