@@ -221,12 +221,13 @@ def load_run(run: Path) -> tuple[dict[str, AdvantageHead], dict]:
 
 def evaluate_heads(
     sc: Scenario, out: Path, margins: list[float], first: int, n: int, more: list[Path] = (),
+    tag: str = "",
 ) -> Path:  # fmt: skip
     """A fitted run's heads (``out``/heads.pt, its result.json settings), joined by the heads of
     the runs ``more`` (other decisions, the same ``rule``), at every margin on evaluation
     episodes first..first+n-1, paired by episode with greedy (same seeds, streams; the tie-breaks
     are ``out``'s seed's). Writes and returns ``out``/eval_FIRST_N.json, with ``+<name>`` of
-    every run of ``more`` before the suffix."""
+    every run of ``more`` and ``_<tag>`` (say the scenario evaluated) before the suffix."""
     heads, res = load_run(out)
     rule = res.get("rule", True)
     source = dict.fromkeys(heads, str(out))
@@ -256,7 +257,8 @@ def evaluate_heads(
               f"{int((v > g).sum())} of {n}", flush=True)  # fmt: skip
     rows["greedy_scores"] = g.tolist()
     rows["heads"] = source
-    path = out / f"eval_{first}_{n}{''.join(f'+{r.name}' for r in more)}.json"
+    tag = f"_{tag}" if tag else ""
+    path = out / f"eval_{first}_{n}{''.join(f'+{r.name}' for r in more)}{tag}.json"
     path.write_text(json.dumps(rows, indent=1))
     return path
 
@@ -333,6 +335,9 @@ def main() -> None:
     ap.add_argument("--with", dest="more", type=Path, nargs="+", default=[],
                     help="with --evaluate: add these fitted runs' heads (other decisions) to "
                     "--out's")  # fmt: skip
+    ap.add_argument("--tag", default="",
+                    help="with --evaluate: write eval_FIRST_N_TAG.json (another "
+                    "scenario)")  # fmt: skip
     ap.add_argument("env", nargs="*", metavar="key=value", help="scenario overrides")
     args = ap.parse_args()
     if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
@@ -355,7 +360,9 @@ def main() -> None:
         )
     out = args.out or Path("runs/distil") / f"s{args.seed}"
     if args.evaluate is not None:
-        evaluate_heads(sc, out, args.margins, *args.evaluate, more=args.more)
+        if args.tag and not args.tag.replace("-", "").replace("_", "").isalnum():
+            raise SystemExit(f"rollout_distil: --tag={args.tag!r}: letters, digits, - and _ only")
+        evaluate_heads(sc, out, args.margins, *args.evaluate, more=args.more, tag=args.tag)
         return
     if args.more:
         raise SystemExit("rollout_distil: --with needs --evaluate")

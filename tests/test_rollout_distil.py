@@ -206,6 +206,17 @@ def test_evaluate_reloads_the_saved_heads(tmp_path, monkeypatch) -> None:
     ev = json.loads((out / "eval_0_2.json").read_text())
     assert np.mean(ev["0.0"]["scores"]) == pytest.approx(res["test_by_margin"]["0.0"], rel=1e-12)
     assert ev["1000000000000.0"]["scores"] == ev["greedy_scores"] == res["greedy"]
+    # --tag names the file (another scenario's evaluation keeps the run's own); a path refused
+    k80 = ["K=80" if a == "K=60" else a for a in argv]
+    monkeypatch.setattr(sys, "argv", k80 + ["--evaluate", "0", "2", "--margins", "0", "--tag",
+                                            "other"])  # fmt: skip
+    mod.main()
+    other = json.loads((out / "eval_0_2_other.json").read_text())
+    assert other["greedy_scores"] != ev["greedy_scores"]  # K=80: another scenario
+    assert json.loads((out / "eval_0_2.json").read_text()) == ev
+    monkeypatch.setattr(sys, "argv", argv + ["--evaluate", "0", "2", "--tag", "../x"])
+    with pytest.raises(SystemExit, match="--tag='../x'"):
+        mod.main()
 
 
 def test_evaluate_with_joins_another_runs_heads(tmp_path, monkeypatch) -> None:
