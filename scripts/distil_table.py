@@ -1,6 +1,7 @@
 """The seeds table of distilled runs: per seed and over seeds (95% Student-t), greedy as the bar.
 
     python scripts/distil_table.py runs/distil_layouts_lt_nf/s* [--margin 0] [--wide 0 50]
+        [--suffix _large]
 
 Reads each run's ``result.json`` (the margin chosen on validation episodes 100-109, the
 evaluation episodes 0-9 at every margin, greedy on them) and, with ``--wide FIRST N``, its
@@ -26,6 +27,9 @@ def main() -> None:
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--margin", type=float, default=0.0, help="the fixed margin reported")
     ap.add_argument("--wide", type=int, nargs=2, default=None, metavar=("FIRST", "N"))
+    ap.add_argument("--suffix", default="",
+                    help="read eval_FIRST_N<suffix>.json (say +s80 or _large; the 0-9 columns "
+                    "stay the runs' own scenario)")  # fmt: skip
     args = ap.parse_args()
     key = str(float(args.margin))
     cols: dict[str, list[float]] = {"chosen": [], "fixed": [], "greedy": [], "wide": [], "wv": []}
@@ -45,7 +49,8 @@ def main() -> None:
         cols["greedy"].append(g)
         row = f"| {res['seed']} | {res['margin']:g} | {chosen:.1f} | {fixed:.1f} | {g:.1f} |"
         if args.wide:
-            ev = json.loads((run / f"eval_{args.wide[0]}_{args.wide[1]}.json").read_text())
+            name = f"eval_{args.wide[0]}_{args.wide[1]}{args.suffix}.json"
+            ev = json.loads((run / name).read_text())
             v, gw = np.array(ev[key]["scores"]), np.array(ev["greedy_scores"])
             r = mean_ci(v / gw)
             cols["wide"].append(r.mean)

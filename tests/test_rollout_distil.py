@@ -278,3 +278,12 @@ def test_distil_table_recomputes_the_seed_columns(tmp_path, monkeypatch, capsys)
     assert out[4].startswith("| mean ± 95% CI over seeds | - | 950.0 ± ")
     assert "| 960.0 ± " in out[4] and "| 157.5 ± " in out[4] and "| 1.050 ± " in out[4]
     assert out[-1].startswith("greedy on episodes 0-1: 150.0 ± ")
+    for i in range(2):  # --suffix: another evaluation file of the same runs
+        ev = {"0.0": {"scores": [50.0, 50.0]}, "greedy_scores": [100.0, 100.0]}
+        (tmp_path / f"s{i}" / "eval_0_2_large.json").write_text(json.dumps(ev))
+    monkeypatch.setattr(sys, "argv", ["distil_table.py", str(tmp_path / "s0"),
+                                      str(tmp_path / "s1"), "--wide", "0", "2", "--suffix",
+                                      "_large"])  # fmt: skip
+    mod.main()
+    out = capsys.readouterr().out.splitlines()
+    assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 50.0 | 0.500")
