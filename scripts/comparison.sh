@@ -121,6 +121,33 @@ if [[ $stage == all || $stage == distil ]]; then
   mkdir -p runs/distil_layouts_dc_nf/s70 && cp runs/distil_layouts_dc/s70/data.npz runs/distil_layouts_dc_nf/s70/
   python scripts/rollout_distil.py --seed 70 --episodes 3500 --label-slots 8 --mc 8 --plan dc \
     --margins 0 25 50 100 200 400 --out runs/distil_layouts_dc_nf/s70
+  # session 8: the five LT runs' data pooled (25,000 layouts, one fit; 2 x 128 and 2 x 256)
+  L=runs/distil_layouts_lt_nf
+  python scripts/rollout_distil.py --seed 66 --episodes 0 --plan lt --pool $L/s6{0,1,2,3,4} \
+    --margins 0 25 50 100 --out runs/distil_layouts_lt_pool5
+  python scripts/rollout_distil.py --seed 67 --episodes 0 --plan lt --hidden 256 --pool $L/s6{0,1,2,3,4} \
+    --margins 0 25 --out runs/distil_layouts_lt_pool5_h256
+  for r in runs/distil_layouts_lt_pool5 runs/distil_layouts_lt_pool5_h256; do
+    python scripts/rollout_distil.py --out $r --evaluate 0 50 --margins 0
+  done
+  # the paper-scale LT heads at env=large, zero-shot (their input widths match)
+  for r in $L/s6{0,1,2,3,4} runs/distil_layouts_lt_pool5; do
+    python scripts/rollout_distil.py --out $r --evaluate 0 50 --margins 0 --tag large \
+      M=10 N=90 K=10000 W=11200 l_over_q=4 T=50
+  done
+  python scripts/distil_table.py $L/s6? --wide 0 50 --suffix _large > docs/figures/distil_layouts_lt_large_zeroshot.md
+  # FT with many layouts (5,000 greedy episodes x 8 labelled slots), alone and with LT heads
+  python scripts/rollout_distil.py --seed 80 --episodes 5000 --label-slots 8 --mc 8 --plan ft \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_ft/s80 &
+  python scripts/rollout_distil.py --seed 81 --episodes 5000 --label-slots 8 --mc 8 --plan ft \
+    --margins 0 25 50 100 200 400 --out runs/distil_layouts_ft/s81
+  wait
+  for s in 80 81; do
+    python scripts/rollout_distil.py --out runs/distil_layouts_ft/s$s --evaluate 0 50 --margins 0
+    python scripts/rollout_distil.py --out $L/s$((s - 20)) --evaluate 0 50 --margins 0 --with runs/distil_layouts_ft/s$s
+    python scripts/rollout_distil.py --out runs/distil_layouts_lt_pool5 --evaluate 0 50 --margins 0 \
+      --with runs/distil_layouts_ft/s$s
+  done
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps

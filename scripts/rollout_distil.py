@@ -25,10 +25,11 @@ cell), since the gains are relative to greedy's action. Re-running with the same
 the collected ``data.npz`` (a new fit and evaluation, no new collection).
 
 ``--workers W`` collects in W processes (contiguous blocks of episodes; the data are the same
-for any W: the played greedy's tie-breaks are one stream per episode, ``episode_rules_rng``;
-runs collected before this option used one stream per run, so their data differ from a re-run
-in those tie-breaks only). ``--evaluate FIRST N --with RUN ...`` evaluates ``--out``'s heads
-joined by other runs' heads of other decisions (say an LT run's and an FT run's together).
+for any W: the played greedy's tie-breaks are one stream per episode,
+``rldc.run.seeds.collect_rules_rng``; runs collected before this option used one stream per
+run, so their data differ from a re-run in those tie-breaks only). ``--evaluate FIRST N --with
+RUN ...`` evaluates ``--out``'s heads joined by other runs' heads of other decisions (say an LT
+run's and an FT run's together).
 
 Writes ``data.npz`` (the collected features and gains), ``heads.pt`` and ``result.json`` to
 ``--out`` and prints the numbers. This is a model-based learner: the collection uses the
@@ -62,12 +63,6 @@ from rldc.sim.simulator import Simulator
 
 COLS = ("x", "r", "g", "s", "m", "a")  # features, rule block, gains, their SEs, mask, greedy
 VALIDATION_FIRST = 100  # evaluation episodes 100.. choose the margin; 0..9 report
-
-
-def episode_rules_rng(seed: int, episode: int) -> np.random.Generator:
-    """The played greedy's tie-break generator in collected episode ``episode``: one stream per
-    episode, so the data do not depend on how the episodes are split among workers."""
-    return np.random.default_rng([seed, 1, episode])
 
 
 def collect(
@@ -105,7 +100,7 @@ def _collect_episodes(
     """:func:`collect` of the training episodes ``episodes`` in one process."""
     torch.set_num_threads(1)
     sim = Simulator(sc, batch_size=1, seed=0)
-    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=episode_rules_rng(seed, 0))
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=seeds.collect_rules_rng(seed, 0))
     planner = RolloutPlanner(sim, greedy, horizon, mc, seed=seed, decisions=plan)
     enc = FeatureEncoder(sim)
     side = sim.Gc if sc.flat else sc.G
@@ -115,7 +110,7 @@ def _collect_episodes(
         t0 = time.perf_counter()
         obs = sim.reset(seed=seeds.train_seed(seed, e))
         greedy.reset()
-        greedy.rng = episode_rules_rng(seed, e)
+        greedy.rng = seeds.collect_rules_rng(seed, e)
         if label_slots is None:
             picks, last = None, sc.T - 1
         else:
@@ -364,8 +359,8 @@ def main() -> None:
             raise SystemExit(f"rollout_distil: --tag={args.tag!r}: letters, digits, - and _ only")
         evaluate_heads(sc, out, args.margins, *args.evaluate, more=args.more, tag=args.tag)
         return
-    if args.more:
-        raise SystemExit("rollout_distil: --with needs --evaluate")
+    if args.more or args.tag:
+        raise SystemExit("rollout_distil: --with and --tag need --evaluate")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data_file = out / "data.npz"
@@ -396,13 +391,16 @@ def main() -> None:
         x, g, _, m, _ = agent_rows(data[d], args.rule)
         n_rows = len(x)
         heads[d] = AdvantageHead(
-            x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d)
-        )
+            x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d),
+            rule=args.rule,
+        )  # fmt: skip
         floor = None if args.floor is None else -args.floor
         fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i, floor=floor)
         print(f"fit {d}: rows {n_rows}, mse train {fit[d][0]:.0f} held-out {fit[d][1]:.0f} "
               f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
-    torch.save({d: h.state_dict() for d, h in heads.items()}, out / "heads.pt")
+    torch.save(
+        {d: {**h.state_dict(), "rule": args.rule} for d, h in heads.items()}, out / "heads.pt"
+    )
     t_fit = time.perf_counter() - t0
     res = {
         "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc.learners.config import DistilledConfig, learner_config
+from rldc.learners.config import DistilledConfig
 from rldc.run.config import ConfigError, validate
 from rldc.run.experiment import evaluate_run, train
 
@@ -83,7 +83,11 @@ def test_app_evaluation_equals_the_scripts(make_cfg, fitted, tmp_path, run, lear
             r"algo\.dc='learn': must be a rule: learner\.heads holds heads of "
             r"\['ft', 'lt'\] only",
         ),
-        ("algo.lt=greedy algo.ft=greedy", r"algo: learner=distilled needs a learned decision"),
+        (
+            "algo.lt=greedy algo.ft=greedy",
+            r"algo\.ft='greedy': must be learn: learner=distilled "
+            "needs a learned decision",
+        ),
         ("env.C=12", r"learner\.heads=.*head 'lt' reads \d+ inputs; this scenario's lt features"),
     ],
 )
@@ -94,10 +98,51 @@ def test_bad_heads_settings_refused_with_the_key(make_cfg, fitted, override, mat
                           "algo.ft=learn", *override.split()))  # fmt: skip
 
 
-def test_heads_setting_required_and_file_checked(tmp_path) -> None:
+def test_heads_setting_required_and_file_checked(make_cfg, tmp_path) -> None:
     with pytest.raises(ValueError, match=r"heads='': must be the path of a heads\.pt"):
         DistilledConfig()
     junk = tmp_path / "heads.pt"
     junk.write_text("not a torch file")
-    with pytest.raises(ValueError, match=r"not a heads\.pt of scripts/rollout_distil\.py"):
-        learner_config({"kind": "distilled", "heads": str(tmp_path)}).decisions()
+    with pytest.raises(ConfigError, match=r"learner\.heads=.*: not a heads\.pt of scripts/"):
+        validate(make_cfg("algo=distilled", "learner=distilled", f"learner.heads={tmp_path}"))
+
+
+def test_algo_distilled_needs_the_distilled_learner(make_cfg) -> None:
+    with pytest.raises(ConfigError, match=r"learner='tabular': must be distilled with algo="):
+        validate(make_cfg("algo=distilled"))
+
+
+def test_heads_path_saved_absolute(make_cfg, fitted, monkeypatch) -> None:
+    """A relative learner.heads (or a run directory) is saved as the file's absolute path, so a
+    saved run reads the same file from any working directory."""
+    monkeypatch.chdir(fitted["ltft"].parent)
+    c = validate(make_cfg("algo=distilled", "learner=distilled", "learner.heads=ltft"))
+    assert c["learner"]["heads"] == str((fitted["ltft"] / "heads.pt").resolve())
+
+
+def test_heads_on_rules_are_not_read_and_the_rule_flag_is_kept(fitted, tmp_path) -> None:
+    """Only learned decisions' inputs get the rule block (an FT head on its rule is unused);
+    the rule flag saved with a head decides its width (a head recorded as reading the rule block
+    but as wide as the features alone is refused)."""
+    import torch
+
+    from rldc.learners.distilled import AdvantageHead, DistilledFactory, load_heads
+    from rldc.model.decisions import decisions_of
+    from rldc.model.scenario import Scenario
+    from rldc.sim.simulator import Simulator
+
+    heads = load_heads(fitted["ltft"] / "heads.pt")
+    assert heads["lt"].rule is True and load_heads(fitted["norule"])["lt"].rule is False
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=10)
+    sim = Simulator(sc, batch_size=1, seed=0)
+    f = DistilledFactory(DistilledConfig(heads=str(fitted["ltft"] / "heads.pt")))
+    f(decisions_of(sc)["lt"], sim)  # LT learned, FT on its rule
+    x = f.state_fn(sim.reset(seed=0), sim)
+    dims = f.encoder(sim).dims
+    assert x["lt"].shape[-1] == dims["lt"] + sc.action_counts["lt"] + 1
+    assert x["ft"].shape[-1] == dims["ft"]
+    bad = AdvantageHead(dims["lt"], sc.action_counts["lt"], 8, rule=True)
+    torch.save({"lt": bad.state_dict()}, tmp_path / "heads.pt")
+    g = DistilledFactory(DistilledConfig(heads=str(tmp_path / "heads.pt")))
+    with pytest.raises(ValueError, match=r"head 'lt' reads \d+ inputs"):
+        g(decisions_of(sc)["lt"], sim)

@@ -142,7 +142,7 @@ def test_collect_with_label_slots_labels_k_slots_of_greedys_episodes() -> None:
     for e in range(3):
         obs = sim.reset(seed=seeds.train_seed(0, e))
         greedy.reset()
-        greedy.rng = np.random.default_rng([0, 1, e])  # one tie-break stream per episode
+        greedy.rng = seeds.collect_rules_rng(0, e)  # one tie-break stream per episode
         picks = sorted(np.random.default_rng([0, e, 5107]).choice(sc.T, 2, False))
         for t in range(max(picks) + 1):
             base, _ = greedy.act(obs, 0.0)

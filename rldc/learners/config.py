@@ -193,11 +193,11 @@ class DistilledConfig(LearnerConfig):
         if not (p / "heads.pt" if p.is_dir() else p).is_file():
             _bad("heads", self.heads, "an existing heads.pt (or a run directory holding one)")
 
-    def decisions(self) -> list[str]:
-        """The decisions ``heads`` holds a head of (reads the file)."""
-        from rldc.learners.distilled import load_heads
-
-        return sorted(load_heads(self.heads))
+    def resolved(self) -> str:
+        """``heads`` as the absolute path of the file (a run directory: its heads.pt), so a
+        saved run reads the same file from any working directory."""
+        p = Path(self.heads).expanduser().resolve()
+        return str(p / "heads.pt" if p.is_dir() else p)
 
     def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
         from rldc.learners.distilled import DistilledFactory

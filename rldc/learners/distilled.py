@@ -34,13 +34,18 @@ class AdvantageHead:
     (bit/J over the planner's horizon), with the learner interface of the coordinator
     (``q_values``, ``act``; ``update`` learns nothing)."""
 
-    def __init__(self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0) -> None:
-        torch.manual_seed(seed)
-        self.net = nn.Sequential(
-            nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-            nn.Linear(hidden, n_actions),
-        )  # fmt: skip
+    def __init__(
+        self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0,
+        rule: bool | None = None,
+    ) -> None:  # fmt: skip
+        with torch.random.fork_rng(devices=[]):  # seeded weights; torch's global stream kept
+            torch.manual_seed(seed)
+            self.net = nn.Sequential(
+                nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                nn.Linear(hidden, n_actions),
+            )  # fmt: skip
         self.scale = 1.0  # targets are divided by it while fitting
+        self.rule = rule  # whether the inputs end with the rule block (None: not recorded)
 
     @property
     def n_in(self) -> int:
@@ -99,11 +104,14 @@ class AdvantageHead:
         return sum(p.numel() for p in self.net.parameters())
 
     def state_dict(self) -> dict:
-        return {"net": self.net.state_dict(), "scale": self.scale}
+        out = {"net": self.net.state_dict(), "scale": self.scale}
+        return out if self.rule is None else {**out, "rule": self.rule}
 
     def load_state_dict(self, d: dict) -> None:
         self.net.load_state_dict(d["net"])
         self.scale = float(d["scale"])
+        if "rule" in d:  # saved by rollout_distil.py since the rule flag was recorded
+            self.rule = bool(d["rule"])
 
 
 def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
@@ -121,7 +129,7 @@ def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
         for d, sd in state.items():  # nn.Sequential keys: 0 (in -> hidden), 2, 4 (hidden -> A)
             (hidden, n_in), n_out = sd["net"]["0.weight"].shape, sd["net"]["4.weight"].shape[0]
             heads[d] = AdvantageHead(n_in, n_out, hidden)
-            heads[d].load_state_dict(sd)
+            heads[d].load_state_dict(sd)  # with its recorded rule flag, where there is one
     except Exception as err:  # noqa: BLE001 - pickle, key and shape errors alike: one line
         raise ValueError(f"heads={str(path)!r}: not a heads.pt of scripts/rollout_distil.py "
                          f"({type(err).__name__})") from None  # fmt: skip
@@ -136,6 +144,7 @@ class DistilledFactory:
     def __init__(self, cfg: DistilledConfig) -> None:
         self.cfg = cfg
         self.heads = load_heads(cfg.heads)
+        self.built: set[str] = set()  # the decisions a learner was built for (learned ones)
         self._enc: dict[int, tuple[Any, FeatureEncoder]] = {}
 
     def encoder(self, sim: Any) -> FeatureEncoder:
@@ -146,10 +155,13 @@ class DistilledFactory:
         return hit[1]
 
     def _reads_rule(self, d: str, sim: Any) -> bool:
-        """Whether head ``d`` reads the rule block (its width: features, or features + A + 1)."""
+        """Whether head ``d`` reads the rule block: as recorded in the file, else from its width
+        (features, or features + A + 1); either way the width must be this scenario's."""
         f, a = self.encoder(sim).dims[d], sim.sc.action_counts[d]
-        n = self.heads[d].n_in
-        if n not in (f, f + a + 1):
+        head = self.heads[d]
+        n = head.n_in
+        allowed = (f,) if head.rule is False else (f + a + 1,) if head.rule else (f, f + a + 1)
+        if n not in allowed:
             raise ValueError(f"learner.heads={self.cfg.heads!r}: head {d!r} reads {n} inputs; "
                              f"this scenario's {d} features are {f} (+{a + 1} with the rule "
                              "block): fitted on another scenario")  # fmt: skip
@@ -157,10 +169,10 @@ class DistilledFactory:
 
     def state_fn(self, obs: dict, sim: Any, role: str | None = None) -> dict[str, np.ndarray]:
         """Per-decision inputs (B, n_agents, F): the features, then the rule block for the
-        decisions whose head reads it."""
+        learned decisions whose head reads it (heads of decisions on rules are not used)."""
         out = self.encoder(sim)(obs, role)
         return {d: np.concatenate([x, rule_block(sim, obs, d)], axis=-1)
-                if d in self.heads and self._reads_rule(d, sim) else x
+                if d in self.built and self._reads_rule(d, sim) else x
                 for d, x in out.items()}  # fmt: skip
 
     def __call__(self, decision: Any, sim: Any) -> AdvantageHead:
@@ -175,4 +187,5 @@ class DistilledFactory:
                 f"this scenario {decision.n_actions}"
             )
         self._reads_rule(d, sim)
+        self.built.add(d)
         return head

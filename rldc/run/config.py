@@ -179,6 +179,10 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
     sc = scenario_from_cfg(c)
     if isinstance(lc, DistilledConfig):
         check_distilled(lc, al, sc)
+        c["learner"] = {**lr, "heads": lc.resolved()}  # the run reads this file from anywhere
+    elif al.get("name") == "distilled":
+        _fail("learner", lr.get("kind", "tabular"), "distilled with algo=distilled (it plays "
+              "fitted heads: learner=distilled learner.heads=<heads.pt>)")  # fmt: skip
     return c
 
 
@@ -200,8 +204,8 @@ def check_distilled(lc: DistilledConfig, al: dict[str, Any], sc: Scenario) -> No
         _fail(f"algo.{missing[0]}", "learn",
               f"a rule: learner.heads holds heads of {held} only")  # fmt: skip
     if not learned:
-        raise ConfigError(f"algo: learner=distilled needs a learned decision (algo.<d>=learn) "
-                          f"among the heads' {held}")  # fmt: skip
+        _fail(f"algo.{held[0]}", al[held[0]], f"learn: learner=distilled needs a learned "
+              f"decision among the heads' {held}")  # fmt: skip
     sim, dec = Simulator(sc, batch_size=1, seed=0), decisions_of(sc)
     for d in learned:
         try:

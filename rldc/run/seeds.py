@@ -60,6 +60,13 @@ def eval_stream_state(i: int, j: int) -> dict:
     return np.random.default_rng([EVAL_SEED, i, j]).bit_generator.state
 
 
+def collect_rules_rng(seed: int, episode: int) -> np.random.Generator:
+    """The greedy rules' generator in episode ``episode`` of a distillation collection
+    (``scripts/rollout_distil.py``): one stream per episode, so the data do not depend on how
+    the episodes are split among processes; tagged apart from the planner's ``[seed, t, j]``."""
+    return np.random.default_rng([seed, 1, episode, 0xC011])
+
+
 def decision_seed(seed: int, name: str) -> int:
     """Seed of one decision's learner (a DQN head): independent streams per decision."""
     idx = DECISIONS.index(name) if name in DECISIONS else 6 + zlib.crc32(name.encode())
