@@ -143,10 +143,17 @@ if [[ $stage == all || $stage == distil ]]; then
     --margins 0 25 50 100 200 400 --out runs/distil_layouts_ft/s81
   wait
   for s in 80 81; do
-    python scripts/rollout_distil.py --out runs/distil_layouts_ft/s$s --evaluate 0 50 --margins 0
-    python scripts/rollout_distil.py --out $L/s$((s - 20)) --evaluate 0 50 --margins 0 --with runs/distil_layouts_ft/s$s
-    python scripts/rollout_distil.py --out runs/distil_layouts_lt_pool5 --evaluate 0 50 --margins 0 \
+    python scripts/rollout_distil.py --out runs/distil_layouts_ft/s$s --evaluate 0 50 --margins 50 100
+    python scripts/rollout_distil.py --out runs/distil_layouts_lt_pool5 --evaluate 0 50 --margins 50 100 \
       --with runs/distil_layouts_ft/s$s
+    python scripts/rollout_distil.py --out $L/s$((s - 20)) --evaluate 0 50 --margins 0 50 100 \
+      --with runs/distil_layouts_ft/s$s
+  done
+  # within 20 minutes: 4 futures, 7,000 layouts, two processes (each run alone on the 2 cores)
+  for s in 90 91; do
+    python scripts/rollout_distil.py --seed $s --episodes 7000 --label-slots 8 --mc 4 --plan lt --workers 2 \
+      --margins 0 25 50 100 --out runs/distil_layouts_lt_mc4/s$s
+    python scripts/rollout_distil.py --out runs/distil_layouts_lt_mc4/s$s --evaluate 0 50 --margins 0 25
   done
 fi
 if [[ $stage == all || $stage == tables ]]; then
