@@ -53,7 +53,7 @@ from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED, RolloutPlanner
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
-from rldc.envs.features import FeatureEncoder
+from rldc.envs.features import EncoderCache, FeatureEncoder
 from rldc.learners.distilled import AdvantageHead, load_heads
 from rldc.model.scenario import Scenario
 from rldc.run import seeds
@@ -150,13 +150,10 @@ def policy(
 ) -> Coordinator:
     """Anchored acting over greedy with the learned advantages (margin 0: their argmax);
     ``rule``: the heads read the rule block (:func:`rule_block`) after the features."""
-    encs: dict[int, tuple[Simulator, FeatureEncoder]] = {}
+    encoder = EncoderCache()
 
     def state_fn(obs, s, role=None):
-        hit = encs.get(id(s))
-        if hit is None or hit[0] is not s:  # one encoder per simulator, built once
-            hit = encs[id(s)] = (s, FeatureEncoder(s))
-        out = hit[1](obs, role)
+        out = encoder(s)(obs, role)
         if rule:
             out = {d: np.concatenate([x, rule_block(s, obs, d)], axis=-1) if d in heads else x
                    for d, x in out.items()}  # fmt: skip

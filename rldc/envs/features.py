@@ -43,7 +43,7 @@ from rldc.model.decisions import FOLLOWER_DECISIONS, LEADER_DECISIONS
 from rldc.sim.plan import planned_cells
 from rldc.sim.simulator import Simulator
 
-__all__ = ["FeatureEncoder"]
+__all__ = ["EncoderCache", "FeatureEncoder"]
 
 F32 = np.float32
 Block = tuple[str, int]
@@ -427,3 +427,18 @@ class FeatureEncoder:
             (np.arange(M) / max(M - 1, 1))[None, :, None],
         ]
         return _pack(lead_parts, (B, M))
+
+
+class EncoderCache:
+    """One :class:`FeatureEncoder` per simulator, built on first use (a run's training and
+    evaluation simulators each get theirs once). ``cache(sim)`` returns ``sim``'s encoder."""
+
+    def __init__(self, view: int = 2) -> None:
+        self.view = view
+        self._enc: dict[int, tuple[Simulator, FeatureEncoder]] = {}  # id -> (sim, encoder)
+
+    def __call__(self, sim: Simulator) -> FeatureEncoder:
+        hit = self._enc.get(id(sim))
+        if hit is None or hit[0] is not sim:  # the sim is kept, so its id is not reused
+            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim, self.view))
+        return hit[1]

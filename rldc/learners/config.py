@@ -176,6 +176,12 @@ class DQNConfig(LearnerConfig):
         return DQNFactory(self, seed_of, device)
 
 
+def heads_file(path: str | Path) -> Path:
+    """The heads.pt that ``learner.heads`` names: the path itself, or a run directory's heads.pt."""
+    p = Path(path).expanduser()
+    return p / "heads.pt" if p.is_dir() else p
+
+
 @dataclass
 class DistilledConfig(LearnerConfig):
     """Distilled RLDC (docs/comparison.md): heads of a learned advantage over greedy, fitted
@@ -189,15 +195,13 @@ class DistilledConfig(LearnerConfig):
         super().validate()
         if not isinstance(self.heads, str) or not self.heads:
             _bad("heads", self.heads, "the path of a heads.pt of scripts/rollout_distil.py")
-        p = Path(self.heads)
-        if not (p / "heads.pt" if p.is_dir() else p).is_file():
+        if not heads_file(self.heads).is_file():
             _bad("heads", self.heads, "an existing heads.pt (or a run directory holding one)")
 
     def resolved(self) -> str:
         """``heads`` as the absolute path of the file (a run directory: its heads.pt), so a
         saved run reads the same file from any working directory."""
-        p = Path(self.heads).expanduser().resolve()
-        return str(p / "heads.pt" if p.is_dir() else p)
+        return str(heads_file(self.heads).resolve())
 
     def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
         from rldc.learners.distilled import DistilledFactory

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from rldc.envs.features import FeatureEncoder
+from rldc.envs.features import EncoderCache
 from rldc.learners.config import DQNConfig, SeedOf, learner_config
 from rldc.learners.dqn import DQNHead
 
@@ -232,14 +232,7 @@ class DQNFactory:
         self.cfg = cfg
         self.seed_of = seed_of
         self.device = device
-        self._enc: dict[int, tuple[Sim, FeatureEncoder]] = {}
-
-    def encoder(self, sim: Sim) -> FeatureEncoder:
-        """The feature encoder of ``sim`` (built once per simulator: training and evaluation)."""
-        hit = self._enc.get(id(sim))
-        if hit is None or hit[0] is not sim:
-            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim, self.cfg.view))
-        return hit[1]
+        self.encoder = EncoderCache(cfg.view)  # encoder(sim): sim's feature encoder
 
     def state_fn(
         self, obs: dict[str, np.ndarray], sim: Sim, role: str | None = None

@@ -23,8 +23,8 @@ import torch
 from torch import nn
 
 from rldc.algos.advantage import rule_block
-from rldc.envs.features import FeatureEncoder
-from rldc.learners.config import DistilledConfig
+from rldc.envs.features import EncoderCache
+from rldc.learners.config import DistilledConfig, heads_file
 
 __all__ = ["AdvantageHead", "DistilledFactory", "load_heads"]
 
@@ -117,9 +117,7 @@ class AdvantageHead:
 def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
     """The heads of a ``heads.pt`` (decision -> state_dict, as ``rollout_distil.py`` saves them),
     their widths read from the weights. ValueError when the file is missing or not such a file."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / "heads.pt"
+    p = heads_file(path)
     if not p.is_file():
         raise ValueError(f"heads={str(path)!r}: must be a heads.pt of scripts/rollout_distil.py "
                          "(or its run directory); no such file")  # fmt: skip
@@ -144,15 +142,8 @@ class DistilledFactory:
     def __init__(self, cfg: DistilledConfig) -> None:
         self.cfg = cfg
         self.heads = load_heads(cfg.heads)
-        self.built: set[str] = set()  # the decisions a learner was built for (learned ones)
-        self._enc: dict[int, tuple[Any, FeatureEncoder]] = {}
-
-    def encoder(self, sim: Any) -> FeatureEncoder:
-        """The feature encoder of ``sim`` (built once per simulator: training and evaluation)."""
-        hit = self._enc.get(id(sim))
-        if hit is None or hit[0] is not sim:
-            hit = self._enc[id(sim)] = (sim, FeatureEncoder(sim))
-        return hit[1]
+        self.reads_rule: dict[str, bool] = {}  # per learned decision (built), from its width
+        self.encoder = EncoderCache()  # encoder(sim): sim's feature encoder
 
     def _reads_rule(self, d: str, sim: Any) -> bool:
         """Whether head ``d`` reads the rule block: as recorded in the file, else from its width
@@ -172,8 +163,7 @@ class DistilledFactory:
         learned decisions whose head reads it (heads of decisions on rules are not used)."""
         out = self.encoder(sim)(obs, role)
         return {d: np.concatenate([x, rule_block(sim, obs, d)], axis=-1)
-                if d in self.built and self._reads_rule(d, sim) else x
-                for d, x in out.items()}  # fmt: skip
+                if self.reads_rule.get(d) else x for d, x in out.items()}  # fmt: skip
 
     def __call__(self, decision: Any, sim: Any) -> AdvantageHead:
         d = decision.name
@@ -186,6 +176,5 @@ class DistilledFactory:
                 f"learner.heads={self.cfg.heads!r}: head {d!r} has {head.n_actions} actions, "
                 f"this scenario {decision.n_actions}"
             )
-        self._reads_rule(d, sim)
-        self.built.add(d)
+        self.reads_rule[d] = self._reads_rule(d, sim)
         return head
