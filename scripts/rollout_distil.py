@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
@@ -86,9 +87,12 @@ def collect(
     if len(blocks) == 1:
         parts = [_collect_episodes(*args[0])]
     else:
-        methods = mp.get_all_start_methods()
-        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-        with ctx.Pool(len(blocks)) as pool:
+        # spawn, not fork: a fork of a process with threads (torch's) can deadlock in the
+        # child. Spawned workers import this script by name, so its folder must be on the path.
+        here = str(Path(__file__).resolve().parent)
+        if here not in sys.path:
+            sys.path.insert(0, here)
+        with mp.get_context("spawn").Pool(len(blocks)) as pool:
             parts = pool.starmap(_collect_episodes, args)
     return {d: {k: np.concatenate([p[d][k] for p in parts]) for k in COLS} for d in plan}
 
