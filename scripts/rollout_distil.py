@@ -97,6 +97,20 @@ def collect(
     return {d: {k: np.concatenate([p[d][k] for p in parts]) for k in COLS} for d in plan}
 
 
+def label_picks(seed: int, e: int, T: int, k: int) -> np.ndarray:
+    """The k slots of training episode ``e`` that a ``--label-slots k`` collection labels
+    (uniform without replacement, ``default_rng([seed, e, 5107])``), sorted."""
+    return np.sort(np.random.default_rng([seed, e, 5107]).choice(T, k, False))
+
+
+def played_slots(seed: int, episodes: int, T: int, k: int | None) -> int:
+    """Environment-slots greedy plays in collecting episodes 0..episodes-1: T each, or with
+    ``--label-slots k`` up to the last labelled slot (the episode stops there)."""
+    if k is None:
+        return episodes * T
+    return int(sum(label_picks(seed, e, T, k)[-1] + 1 for e in range(episodes)))
+
+
 def _collect_episodes(
     sc: Scenario, seed: int, episodes: list[int], horizon: int, mc: int, log: bool,
     plan: tuple[str, ...], label_slots: int | None,
@@ -118,7 +132,7 @@ def _collect_episodes(
         if label_slots is None:
             picks, last = None, sc.T - 1
         else:
-            picks = set(np.random.default_rng([seed, e, 5107]).choice(sc.T, label_slots, False))
+            picks = set(label_picks(seed, e, sc.T, label_slots).tolist())
             last = max(picks)
         for t in range(last + 1):
             base, _ = greedy.act(obs, 0.0)
@@ -284,6 +298,34 @@ def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
     return data
 
 
+def fit_prefix(data: dict[str, dict[str, np.ndarray]], args: argparse.Namespace) -> int:
+    """Cut ``data`` (in place) to the rows of the first ``args.fit_episodes`` collected
+    episodes; returns the environment-slots greedy played to collect them. The rows of a
+    ``--label-slots k`` collection are k slots per episode, in episode order."""
+    if args.episodes == 0:
+        if len(args.pool) != 1:
+            raise SystemExit(
+                "rollout_distil: --fit-episodes with --episodes 0 needs one --pool run"
+            )
+        src = json.loads((args.pool[0] / "result.json").read_text())
+        seed, k = src["seed"], src.get("label_slots")
+    else:
+        if args.pool:
+            raise SystemExit("rollout_distil: --fit-episodes cannot take --pool runs")
+        seed, k = args.seed, args.label_slots
+    if k is None:
+        raise SystemExit("rollout_distil: --fit-episodes needs a --label-slots collection")
+    n_slots = min(c["x"].shape[0] for c in data.values())
+    n = args.fit_episodes
+    if not 2 <= n <= n_slots // k:
+        raise SystemExit(f"rollout_distil: --fit-episodes={n}: must be in [2, {n_slots // k}] "
+                         "(the episodes collected)")  # fmt: skip
+    for d, c in data.items():
+        data[d] = {key: v[: n * k] for key, v in c.items()}
+    T = Scenario(**env_overrides(tuple(kv.split("=", 1)) for kv in args.env)).T
+    return played_slots(seed, n, T, k)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
@@ -319,6 +361,13 @@ def main() -> None:
     ap.add_argument("--pool", type=Path, nargs="*", default=[],
                     help="more run directories whose data.npz is added to the fit")  # fmt: skip
     ap.add_argument("--out", type=Path, default=None, help="default runs/distil/s<seed>")
+    ap.add_argument(
+        "--fit-episodes",
+        type=int,
+        default=None,
+        help="fit on the first N collected episodes only (a --label-slots collection: this "
+        "run's, or with --episodes 0 the one --pool run's): a point of the data curve",
+    )
     ap.add_argument(
         "--evaluate",
         type=int,
@@ -384,6 +433,7 @@ def main() -> None:
                 k: np.concatenate([c[k], v]) for k, v in mine.items() if k in c
             }  # fmt: skip
     t_collect = time.perf_counter() - t0
+    env_slots = fit_prefix(data, args) if args.fit_episodes is not None else None
     heads, fit = {}, {}
     missing = sorted(set(args.learn) - set(data))
     if missing:
@@ -404,7 +454,9 @@ def main() -> None:
     )
     t_fit = time.perf_counter() - t0
     res = {
-        "seed": args.seed, "episodes": args.episodes, "env_slots": args.episodes * sc.T,
+        "seed": args.seed, "episodes": args.episodes, "fit_episodes": args.fit_episodes,
+        "env_slots": env_slots if env_slots is not None
+        else played_slots(args.seed, args.episodes, sc.T, args.label_slots),
         "fit_slots": {d: int(data[d]["x"].shape[0]) for d in args.learn},
         "horizon": args.horizon, "mc": args.mc, "plan": args.plan, "wall_collect_s": t_collect,
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,

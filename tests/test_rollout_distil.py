@@ -287,3 +287,51 @@ def test_distil_table_recomputes_the_seed_columns(tmp_path, monkeypatch, capsys)
     mod.main()
     out = capsys.readouterr().out.splitlines()
     assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 50.0 | 0.500")
+
+
+def test_fit_episodes_fits_a_prefix_and_counts_the_slots_played(tmp_path, monkeypatch) -> None:
+    """--fit-episodes N on a --label-slots k run's data: the first N episodes' k*N slots are
+    fitted, env_slots is the slots greedy played up to each episode's last labelled slot
+    (recomputed here from the picks' generator), and N = all episodes with the run's seed gives
+    the run's own heads. Catches a prefix cut by rows instead of slots, an env-slot count of T
+    per episode or one short, and bad N accepted."""
+    import json
+    import sys
+
+    import torch
+
+    mod = _script()
+    env = ["M=2", "N=4", "K=60", "W=900.0", "T=6"]
+    base = ["rollout_distil.py", *env, "--mc", "2", "--horizon", "2", "--epochs", "2",
+            "--eval-episodes", "2", "--margins", "0", "--plan", "lt", "--seed", "4",
+            "--label-slots", "2"]  # fmt: skip
+    run = tmp_path / "run"
+    monkeypatch.setattr(sys, "argv", base + ["--episodes", "4", "--out", str(run)])
+    mod.main()
+
+    def played(n: int) -> int:
+        return sum(int(max(np.random.default_rng([4, e, 5107]).choice(6, 2, False))) + 1
+                   for e in range(n))  # fmt: skip
+
+    full = json.loads((run / "result.json").read_text())
+    assert full["env_slots"] == played(4) and full["fit_slots"] == {"lt": 8}
+    pre = {}
+    for n in (2, 4):
+        pre[n] = tmp_path / f"fit{n}"
+        argv = base + ["--episodes", "0", "--pool", str(run), "--fit-episodes", str(n),
+                       "--out", str(pre[n])]  # fmt: skip
+        monkeypatch.setattr(sys, "argv", argv)
+        mod.main()
+        res = json.loads((pre[n] / "result.json").read_text())
+        assert res["fit_slots"] == {"lt": 2 * n} and res["env_slots"] == played(n), n
+        assert res["fit_episodes"] == n
+    own = torch.load(run / "heads.pt")["lt"]
+    same = torch.load(pre[4] / "heads.pt")["lt"]
+    assert all(torch.equal(own[k], same[k]) for k in own if isinstance(own[k], torch.Tensor))
+    for bad, msg in ((["--pool", str(run), "--fit-episodes", "5"], r"must be in \[2, 4\]"),
+                     (["--pool", str(run), "--fit-episodes", "1"], r"must be in \[2, 4\]"),
+                     (["--pool", str(run), str(run), "--fit-episodes", "2"], "one --pool run")):
+        monkeypatch.setattr(sys, "argv", base + ["--episodes", "0", "--out",
+                                                 str(tmp_path / "bad"), *bad])  # fmt: skip
+        with pytest.raises(SystemExit, match=msg):
+            mod.main()
