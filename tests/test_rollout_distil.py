@@ -328,10 +328,48 @@ def test_fit_episodes_fits_a_prefix_and_counts_the_slots_played(tmp_path, monkey
     own = torch.load(run / "heads.pt")["lt"]
     same = torch.load(pre[4] / "heads.pt")["lt"]
     assert all(torch.equal(own[k], same[k]) for k in own if isinstance(own[k], torch.Tensor))
-    for bad, msg in ((["--pool", str(run), "--fit-episodes", "5"], r"must be in \[2, 4\]"),
-                     (["--pool", str(run), "--fit-episodes", "1"], r"must be in \[2, 4\]"),
-                     (["--pool", str(run), str(run), "--fit-episodes", "2"], "one --pool run")):
+    for bad, msg in (
+        (["--pool", str(run), "--fit-episodes", "5"], r"must be in \[2, 4\]"),
+        (["--pool", str(run), "--fit-episodes", "1"], r"must be in \[2, 4\]"),
+        (["--pool", str(run), str(run), "--fit-episodes", "2"], "one --pool run"),
+    ):
         monkeypatch.setattr(sys, "argv", base + ["--episodes", "0", "--out",
                                                  str(tmp_path / "bad"), *bad])  # fmt: skip
         with pytest.raises(SystemExit, match=msg):
             mod.main()
+
+
+def test_distil_curve_reads_the_points_and_recomputes_the_band(tmp_path, monkeypatch) -> None:
+    """distil_curve: two seeds, a prefix fit and the full run each; the points' env-slots,
+    pro-rata wall (half the slots: half the collection, plus the fit), E^effi and paired ratio
+    are recomputed by hand, and greedy's line is passed at the full point only. Catches the
+    prefix's wall charged the whole collection, or points of different seeds mixed."""
+    import json
+    import sys
+
+    mod = load_script("distil_curve")
+    runs = []
+    for i, (pre, full) in enumerate([(90.0, 110.0), (94.0, 130.0)]):
+        run = tmp_path / f"s{i}"
+        (run / "fit2").mkdir(parents=True)
+        (run / "result.json").write_text(json.dumps(
+            {"env_slots": 400, "wall_collect_s": 100.0, "wall_fit_s": 10.0}))  # fmt: skip
+        (run / "fit2" / "result.json").write_text(json.dumps(
+            {"env_slots": 200, "wall_collect_s": 0.5, "wall_fit_s": 4.0}))  # fmt: skip
+        for d, v in ((run, full), (run / "fit2", pre)):
+            ev = {"0.0": {"scores": [v, v]}, "greedy_scores": [100.0, 100.0]}
+            (d / "eval_0_2.json").write_text(json.dumps(ev))
+        runs.append(str(run))
+    out = tmp_path / "curve"
+    monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit2", "--wide",
+                                      "0", "2", "--out", str(out)])  # fmt: skip
+    mod.main()
+    md = out.with_suffix(".md").read_text().splitlines()
+    assert md[4].startswith("| 200 | 54 | 92.0 ± ") and "| 0.920 ± " in md[4]
+    assert md[5].startswith("| 400 | 110 | 120.0 ± ") and "| 1.200 ± " in md[5]
+    assert md[-1].endswith("400 env-slots, 110 s")
+    assert out.with_suffix(".png").exists()
+    monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit9", "--out",
+                                      str(out)])  # fmt: skip
+    with pytest.raises(SystemExit, match="no result.json in .*fit9"):
+        mod.main()
