@@ -6,9 +6,10 @@
 A distilled run (``scripts/rollout_distil.py``) learns from a collection, not online, so its
 learning curve is the same fit on growing prefixes of the collection: ``<run>/<fit>`` holds a
 fit of the run's first N episodes (``rollout_distil.py --episodes 0 --pool <run>
---fit-episodes N --out <run>/fitN`` with the run's seed), and the run itself is the last
-point. Each point is read from its ``result.json`` (``env_slots``: the slots greedy played to
-collect it; ``wall_collect_s`` and ``wall_fit_s``) and its ``eval_FIRST_N.json``
+--fit-episodes N --out <run>/fitN`` with the run's seed; N = all its episodes gives the run's own
+heads). Each point is read from its ``result.json`` (``env_slots``: the slots greedy played to
+collect it; ``wall_fit_s``; the run's collection time is charged pro rata by episodes) and
+its ``eval_FIRST_N.json``
 (``--evaluate FIRST N``: E^effi at ``--margin`` paired by episode with greedy). The runs are
 the training seeds; every one must have every fit.
 
@@ -28,10 +29,11 @@ import numpy as np
 from rldc.analysis.stats import mean_ci
 
 
-def point(run: Path, fit: str | None, wide: str, margin: str, collected: float) -> dict:
+def point(run: Path, fit: str, wide: str, margin: str, whole: dict) -> dict:
     """One fit's env-slots, wall seconds (its share of the run's collection, pro rata by
-    env-slots, plus its own fit), E^effi and paired ratio on the wide evaluation set."""
-    d = run if fit is None else run / fit
+    episodes, plus its own fit), E^effi and paired ratio on the wide evaluation set; ``whole``
+    is the run's own result.json."""
+    d = run / fit
     for f in ("result.json", f"eval_{wide}.json"):
         if not (d / f).exists():
             raise SystemExit(f"distil_curve: no {f} in {d}")
@@ -40,11 +42,12 @@ def point(run: Path, fit: str | None, wide: str, margin: str, collected: float) 
     if margin not in ev:
         raise SystemExit(f"distil_curve: {d}/eval_{wide}.json has no margin {margin}")
     v, g = np.asarray(ev[margin]["scores"]), np.asarray(ev["greedy_scores"])
-    share = res["env_slots"] / collected
+    if not res.get("fit_episodes"):
+        raise SystemExit(f"distil_curve: {d} is not a --fit-episodes fit")
+    share = res["fit_episodes"] / whole["episodes"]
     return {
         "slots": res["env_slots"],
-        "wall": share * json.loads((run / "result.json").read_text())["wall_collect_s"]
-        + res["wall_fit_s"],
+        "wall": share * whole["wall_collect_s"] + res["wall_fit_s"],
         "ee": float(v.mean()),
         "ratio": float((v / g).mean()),
         "greedy": float(g.mean()),
@@ -54,7 +57,7 @@ def point(run: Path, fit: str | None, wide: str, margin: str, collected: float) 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", type=Path, nargs="+", help="the runs (training seeds)")
-    ap.add_argument("--fits", nargs="*", default=[], help="the prefix fits' folders in each run")
+    ap.add_argument("--fits", nargs="+", required=True, help="the prefix fits' folders in each run")
     ap.add_argument("--wide", type=int, nargs=2, default=(0, 50), metavar=("FIRST", "N"))
     ap.add_argument("--margin", type=float, default=0.0)
     ap.add_argument("--out", required=True, help="output path without extension")
@@ -63,8 +66,10 @@ def main() -> None:
     wide, margin = f"{args.wide[0]}_{args.wide[1]}", str(float(args.margin))
     pts = []  # (seeds, points)
     for run in args.runs:
-        total = json.loads((run / "result.json").read_text())["env_slots"]
-        pts.append([point(run, f, wide, margin, total) for f in [*args.fits, None]])
+        if not (run / "result.json").exists():
+            raise SystemExit(f"distil_curve: no result.json in {run}")
+        whole = json.loads((run / "result.json").read_text())
+        pts.append([point(run, f, wide, margin, whole) for f in args.fits])
     pts.sort(key=lambda row: row[-1]["slots"])
     cols = {k: np.array([[p[k] for p in row] for row in pts]) for k in pts[0][0]}
     order = np.argsort(cols["slots"].mean(axis=0))

@@ -340,10 +340,11 @@ def test_fit_episodes_fits_a_prefix_and_counts_the_slots_played(tmp_path, monkey
 
 
 def test_distil_curve_reads_the_points_and_recomputes_the_band(tmp_path, monkeypatch) -> None:
-    """distil_curve: two seeds, a prefix fit and the full run each; the points' env-slots,
-    pro-rata wall (half the slots: half the collection, plus the fit), E^effi and paired ratio
-    are recomputed by hand, and greedy's line is passed at the full point only. Catches the
-    prefix's wall charged the whole collection, or points of different seeds mixed."""
+    """distil_curve: two seeds of 4 episodes, fits of 2 and of all 4 each; the points'
+    env-slots, pro-rata wall (half the episodes: half the collection, plus the fit), E^effi and
+    paired ratio are recomputed by hand, and greedy's line is passed at the full point only.
+    Catches the prefix's wall charged the whole collection, or points of different seeds
+    mixed."""
     import json
     import sys
 
@@ -351,17 +352,23 @@ def test_distil_curve_reads_the_points_and_recomputes_the_band(tmp_path, monkeyp
     runs = []
     for i, (pre, full) in enumerate([(90.0, 110.0), (94.0, 130.0)]):
         run = tmp_path / f"s{i}"
-        (run / "fit2").mkdir(parents=True)
-        (run / "result.json").write_text(json.dumps(
-            {"env_slots": 400, "wall_collect_s": 100.0, "wall_fit_s": 10.0}))  # fmt: skip
-        (run / "fit2" / "result.json").write_text(json.dumps(
-            {"env_slots": 200, "wall_collect_s": 0.5, "wall_fit_s": 4.0}))  # fmt: skip
-        for d, v in ((run, full), (run / "fit2", pre)):
+        run.mkdir()
+        (run / "result.json").write_text(
+            json.dumps(
+                {"episodes": 4, "env_slots": 999, "wall_collect_s": 100.0, "wall_fit_s": 1.0}
+            )
+        )
+        for n, slots, fit_s, v in ((2, 200, 4.0, pre), (4, 400, 10.0, full)):
+            d = run / f"fit{n}"
+            d.mkdir()
+            (d / "result.json").write_text(json.dumps(
+                {"fit_episodes": n, "env_slots": slots, "wall_collect_s": 0.5,
+                 "wall_fit_s": fit_s}))  # fmt: skip
             ev = {"0.0": {"scores": [v, v]}, "greedy_scores": [100.0, 100.0]}
             (d / "eval_0_2.json").write_text(json.dumps(ev))
         runs.append(str(run))
     out = tmp_path / "curve"
-    monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit2", "--wide",
+    monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit2", "fit4", "--wide",
                                       "0", "2", "--out", str(out)])  # fmt: skip
     mod.main()
     md = out.with_suffix(".md").read_text().splitlines()
