@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from rldc.algos.coordinator import DECISIONS, Coordinator
+from rldc.algos.coordinator import DECISIONS, GUIDE_RULES, Coordinator
 from rldc.algos.rules import RULES
 from rldc.model import rewards as R
 from rldc.model.scenario import Scenario
@@ -253,6 +253,55 @@ def test_deferred_ap_spans_k_slots() -> None:
     assert first["active"][0].tolist() == [True, False] and first["steps"][0, 0] == 2
     final = ups[-1]  # the episode's end: the slot-2 placement, 1 slot, reward 0
     assert final["steps"][0, 0] == 1 and final["reward"][0, 0] == 0.0
+
+
+def test_deferred_ap_transition_is_the_placement_and_its_tasks_through_the_coordinator() -> None:
+    """since_placement; leader 0 returns at slots 1 and 4 of T = 6 (leader 1 never) and installs
+    placements 5 and 7; the other decisions follow greedy (episode seed 13: leader 0 computes
+    1, 0, 2, 0, 0, 1 tasks). At slot 4 AP learns the slot-1 placement (its state and action),
+    the tasks of slots 2-4 (2, not the episode's 3), the next state of slot 4 and k = 3; at the
+    episode's end the slot-4 placement, the task of slot 5, k = 2. Catches a span counted
+    from the wrong slot, the pending state or action not stored, the placement's tasks not
+    reset at a return, and the next state of the wrong slot (mutation survivors of the
+    shorter test above, whose placement is at slot 0 and tasks are 0)."""
+    T = 6
+    sim = Simulator(Scenario(M=2, N=4, K=60, W=900.0, T=T), batch_size=1, seed=0)
+    stay, ret, keep = np.array([[0, 0]]), np.array([[1, 0]]), np.array([[0, 0]])
+    scripts = {"er": [stay, ret, stay, stay, ret, stay],
+               "ap": [keep, np.array([[5, 0]]), keep, keep, np.array([[7, 0]]), keep]}  # fmt: skip
+    spies: dict[str, Spy] = {}
+
+    def factory(decision, s):
+        spies[decision.name] = Spy(decision.name, scripts[decision.name])
+        return spies[decision.name]
+
+    sources = {**GUIDE_RULES, "er": "learn", "ap": "learn"}
+    coord = Coordinator(sim, sources, factory, rng=np.random.default_rng(0), rewards="aligned")
+    obs = sim.reset(seed=13)
+    coord.reset()
+    recs, states = [], []
+    for t in range(T):
+        actions, st = coord.act(obs, 0.0)
+        rec = sim.step(actions)
+        nxt = sim.observe()
+        coord.update(obs, st, actions, rec, nxt, done=t == T - 1)
+        recs.append(rec)
+        states.append(np.array(st["ap"]))
+        obs = nxt
+    assert [bool(r["eps"][0, 0]) for r in recs] == [False, True, False, False, True, False]
+    assert not any(r["eps"][0, 1] for r in recs)
+    tasks = np.array([r["task_L"][0, 0] for r in recs]) / sim.sc.kappa
+    np.testing.assert_allclose(tasks, [1, 0, 2, 0, 0, 1])  # the episode this test is about
+    mid, end = spies["ap"].updates
+    assert mid["active"][0].tolist() == [True, False] and mid["done"] is False
+    assert mid["steps"][0, 0] == 3 and mid["action"][0, 0] == 5
+    np.testing.assert_array_equal(mid["state"][0, 0], states[1][0, 0])
+    np.testing.assert_allclose(mid["reward"][0, 0], 2.0)
+    np.testing.assert_array_equal(mid["next_state"][0, 0], states[4][0, 0])
+    assert end["active"][0].tolist() == [True, False] and end["done"] is False
+    assert end["steps"][0, 0] == 2 and end["action"][0, 0] == 7
+    np.testing.assert_array_equal(end["state"][0, 0], states[4][0, 0])
+    np.testing.assert_allclose(end["reward"][0, 0], 1.0)
 
 
 # ------------------------------------------------------------------ Algorithm 1 order
