@@ -93,6 +93,26 @@ def test_every_reward_by_hand() -> None:
     np.testing.assert_array_equal(R.reward_er(rec)[0], [-10.0, -10.0])
 
 
+def test_td_printed_reading_by_hand() -> None:
+    """rewards.td=printed, eq. (22)'s double sum over leaders m and types c, on the hand record
+    (C = 2): the own leader's terms carry its tasks and the delegation's transmit time per
+    type; another leader's terms are Task_F / (xi f_F^2 Task_F) = 1 / (xi f_F^2), or 0 for a
+    follower that computed nothing. Catches a sum over the wrong axes, a sign or a swapped
+    operand in the terms (mutation survivors: only the swarm reading was checked by hand)."""
+    rec = hand_record()
+    xi, fL, fF, pF = SC.xi, SC.f_L, SC.f_F, SC.p_F
+    eL0, eF0, eF2 = xi * fL**2 * 4e6, xi * fF**2 * 10e6, xi * fF**2 * 5e6
+    other = 1.0 / (xi * fF**2)
+    want = [
+        sum((10e6 + 4e6) / (pF * t + eF0 + eL0) for t in (1.0, 0.5)) + 2 * other,
+        sum(4e6 / (pF * t + eL0) for t in (0.25, 0.0)) + 0.0,
+        2 * other + 2 * (5e6 / eF2),
+    ]
+    np.testing.assert_allclose(R.reward_td(rec, SC, "printed")[0], want, rtol=1e-12)
+    with pytest.raises(ValueError, match="rewards.td='team'"):
+        R.reward_td(rec, SC, "team")
+
+
 def test_ap_reward_across_a_return() -> None:
     k = SC.kappa
     slot1 = {"task_L": np.array([[4e6, 0.0]]), "eps": np.array([[False, True]])}
