@@ -1,7 +1,10 @@
 """Approximate policy iteration with rollouts: distil the rollout planner into per-type networks.
 
-    python scripts/rollout_distil.py --seed 0 [--episodes 40] [--horizon 8] [--mc 4]
-        [--margins 0 25 50 100 200] [--out runs/distil/s0] [k=v ...]
+    python scripts/rollout_distil.py [k=v ...] --seed 0 [--episodes 40] [--horizon 8] [--mc 4]
+        [--margins 0 25 50 100 200] [--out runs/distil/s0]
+
+(scenario overrides ``k=v`` go first or after a one-value option: ``--margins``, ``--plan``,
+``--pool`` and ``--with`` take every value that follows them.)
 
 1. Collect. ``--episodes`` training episodes (environment seeds ``rldc.run.seeds.train_seed``,
    disjoint from the evaluation episodes) are played by the rollout improvement of the greedy
