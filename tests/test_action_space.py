@@ -377,3 +377,22 @@ def test_masks_equal_what_a_copy_refuses(sc: Scenario, seed: int, p_return: floa
         # A flat "stay" carries no AP: a forced return then installs placement 0 (decode_leader)
         acts["ap"] = np.where(acts["er"] == 1, acts["ap"], 0)
         faces.step(acts)
+
+
+def test_forced_return_threshold_is_strict() -> None:
+    """A leader whose battery is exactly what one more slot and the flight home from one grid
+    further need may stay (the oracle's formula gives that energy); one joule below, it must
+    return. Catches the comparison made non-strict (a mutation survivor: random batteries
+    never land on the threshold)."""
+    sim = Simulator(Scenario(M=2, N=4, K=60, W=900.0, T=4), batch_size=1, seed=0)
+    sim.reset(seed=3)
+    sc, g = sim.sc, Geometry.of(sim.sc)
+    cell = (int(sim.leader_cell[0, 0, 0]), int(sim.leader_cell[0, 0, 1]))
+    need = sim.tab.need[sim._key[0, 0]]  # the simulator's threshold at the leader's cell
+    np.testing.assert_allclose(need, forced_threshold(sc, g, cell), rtol=1e-12)
+    for energy, may_stay in ((need, True), (need - 1.0, False)):
+        e = sim.energy.copy()
+        e[0, 0] = energy
+        sim.energy = e
+        sim.refresh()
+        assert bool(sim.masks["mask_er"][0, 0, 0]) is may_stay, energy
