@@ -247,6 +247,35 @@ def test_ft_is_not_learned_on_a_dc_switch_and_followers_update_one_slot_late() -
     np.testing.assert_array_equal(ft["next_state"], spies["ft"].acts[1]["state"])
 
 
+def test_states_handed_to_learners_are_this_slots_and_read_only() -> None:
+    """Every slot, the states each learner acts on and learns from are the state function of
+    that slot's observation, recomputed here without the coordinator's cache (update's next
+    state is the next slot's), and they are read-only (several learners share them). Catches
+    a stale cache (states of an earlier slot) and writable shared states (mutation
+    survivors)."""
+    from rldc.algos.states import printed_states
+
+    sim = Simulator(Scenario(M=2, N=4, K=60, W=900.0, T=4), batch_size=1, seed=0)
+    coord, spies = spy_coordinator(sim)
+    obs = sim.reset(seed=1)
+    coord.reset()
+    seen = []
+    for t in range(4):
+        actions, states = coord.act(obs, 0.0)
+        seen.append(printed_states(obs, sim, "leader"))
+        for d in ("er", "lt"):
+            np.testing.assert_array_equal(spies[d].acts[t]["state"], seen[t][d], err_msg=f"{d} {t}")
+            with pytest.raises(ValueError, match="read-only"):
+                states[d][...] = 0
+        rec = sim.step(actions)
+        nxt = sim.observe()
+        coord.update(obs, states, actions, rec, nxt, done=t == 3)
+        obs = nxt
+    assert seen[0]["lt"].tobytes() != seen[1]["lt"].tobytes()  # the states do change
+    for t in range(3):
+        np.testing.assert_array_equal(spies["lt"].updates[t]["next_state"], seen[t + 1]["lt"])
+
+
 def test_td_inactive_while_the_leader_is_away() -> None:
     sim = tiny_sim()
     obs = sim.reset(seed=1)
