@@ -150,11 +150,41 @@ if [[ $stage == all || $stage == distil ]]; then
       --with runs/distil_layouts_ft/s$s
   done
   # within 20 minutes: 4 futures, 7,000 layouts, two processes (each run alone on the 2 cores)
-  for s in 90 91; do
+  for s in 90 91 92 93 94; do  # session 9: seeds 92-94
     python scripts/rollout_distil.py --seed $s --episodes 7000 --label-slots 8 --mc 4 --plan lt --workers 2 \
       --margins 0 25 50 100 --out runs/distil_layouts_lt_mc4/s$s
     python scripts/rollout_distil.py --out runs/distil_layouts_lt_mc4/s$s --evaluate 0 50 --margins 0 25
   done
+  # session 9: the data curve of those runs (the same fit on the first N episodes of each)
+  for s in 90 91 92 93 94; do
+    r=runs/distil_layouts_lt_mc4/s$s
+    for n in 1000 2000 4000 7000; do
+      python scripts/rollout_distil.py --seed $s --episodes 0 --pool $r --fit-episodes $n --plan lt \
+        --margins 0 --eval-episodes 2 --out $r/fit$n
+      python scripts/rollout_distil.py --out $r/fit$n --evaluate 0 50 --margins 0
+    done
+  done
+  python scripts/distil_curve.py runs/distil_layouts_lt_mc4/s9? --fits fit1000 fit2000 fit4000 fit7000 \
+    --out docs/figures/distil_curve_paper --title "distilled LT head, paper scale (20-minute runs)"
+  # session 9: the same recipe at env=large (480 episodes, two processes), its curve, and its
+  # heads at env=xlarge zero-shot
+  LARGE="M=10 N=90 K=10000 W=11200 l_over_q=4 T=50"
+  for s in 501 502 503; do
+    r=runs/distil_large_lt/s$s
+    python scripts/rollout_distil.py $LARGE --seed $s --plan lt --label-slots 8 --mc 4 --episodes 480 \
+      --workers 2 --eval-episodes 10 --margins 0 5 10 25 50 --out $r
+    python scripts/rollout_distil.py $LARGE --out $r --evaluate 0 50 --margins 0 5 10 25 50
+    for n in 60 120 240 480; do
+      python scripts/rollout_distil.py $LARGE --seed $s --episodes 0 --pool $r --fit-episodes $n --plan lt \
+        --margins 0 --eval-episodes 2 --out $r/fit$n
+      python scripts/rollout_distil.py $LARGE --out $r/fit$n --evaluate 0 50 --margins 0
+    done
+    python scripts/rollout_distil.py --out $r --evaluate 0 10 --margins 0 --tag xlarge \
+      M=30 N=270 K=50000 W=25000 l_over_q=4 T=50
+  done
+  python scripts/distil_curve.py runs/distil_large_lt/s50? --fits fit60 fit120 fit240 fit480 \
+    --out docs/figures/distil_curve_large --title "distilled LT head, env=large"
+  python scripts/distil_table.py runs/distil_large_lt/s50? --wide 0 50 > docs/figures/distil_large_lt.md
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps

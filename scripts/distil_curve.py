@@ -88,7 +88,9 @@ def main() -> None:
     ax.plot(x, m, marker="o", label=f"distilled head (n={len(pts)} seeds, margin {args.margin:g})")
     ax.fill_between(x, m - h, m + h, alpha=0.2)
     ax.axhline(bar, ls="--", color="k", lw=1)
-    ax.text(0, bar, f" greedy {bar:.0f}", va="bottom", fontsize=8)
+    ax.text(
+        0.01, bar, f"greedy {bar:.0f}", va="bottom", fontsize=8, transform=ax.get_yaxis_transform()
+    )
     ax.set_xlabel("environment-slots collected (greedy's play; the planner's labels on top)")
     ax.set_ylabel(f"evaluation E^effi, episodes {args.wide[0]}-{sum(args.wide) - 1} (bit/J)")
     ax.set_title(args.title)
