@@ -185,8 +185,8 @@ def spy_coordinator(sim, scripts: dict[str, list] | None = None, rewards: str = 
     return coord, spies
 
 
-def play(sim, coord, slots: int) -> list[dict]:
-    obs = sim.reset(seed=1)
+def play(sim, coord, slots: int, seed: int = 1) -> list[dict]:
+    obs = sim.reset(seed=seed)
     coord.reset()
     recs = []
     for t in range(slots):
@@ -326,17 +326,9 @@ def test_deferred_ap_transition_is_the_placement_and_its_tasks_through_the_coord
 
     sources = {**GUIDE_RULES, "er": "learn", "ap": "learn"}
     coord = Coordinator(sim, sources, factory, rng=np.random.default_rng(0), rewards="aligned")
-    obs = sim.reset(seed=13)
-    coord.reset()
-    recs, states = [], []
-    for t in range(T):
-        actions, st = coord.act(obs, 0.0)
-        rec = sim.step(actions)
-        nxt = sim.observe()
-        coord.update(obs, st, actions, rec, nxt, done=t == T - 1)
-        recs.append(rec)
-        states.append(np.array(st["ap"]))
-        obs = nxt
+    recs = play(sim, coord, T, seed=13)
+    states = [a["state"] for a in spies["ap"].acts]  # what AP acted on, slot by slot
+    assert len(states) == T
     assert [bool(r["eps"][0, 0]) for r in recs] == [False, True, False, False, True, False]
     assert not any(r["eps"][0, 1] for r in recs)
     tasks = np.array([r["task_L"][0, 0] for r in recs]) / sim.sc.kappa
