@@ -301,10 +301,11 @@ def load_data(path: Path, rule: bool) -> dict[str, dict[str, np.ndarray]]:
     return data
 
 
-def fit_prefix(data: dict[str, dict[str, np.ndarray]], args: argparse.Namespace) -> int:
+def fit_prefix(data: dict[str, dict[str, np.ndarray]], args: argparse.Namespace, T: int) -> int:
     """Cut ``data`` (in place) to the rows of the first ``args.fit_episodes`` collected
-    episodes; returns the environment-slots greedy played to collect them. The rows of a
-    ``--label-slots k`` collection are k slots per episode, in episode order."""
+    episodes; returns the environment-slots greedy played to collect them (episodes of T
+    slots). The rows of a ``--label-slots k`` collection are k slots per episode, in episode
+    order."""
     if args.episodes == 0:
         if len(args.pool) != 1:
             raise SystemExit(
@@ -325,7 +326,6 @@ def fit_prefix(data: dict[str, dict[str, np.ndarray]], args: argparse.Namespace)
                          "(the episodes collected)")  # fmt: skip
     for d, c in data.items():
         data[d] = {key: v[: n * k] for key, v in c.items()}
-    T = Scenario(**env_overrides(tuple(kv.split("=", 1)) for kv in args.env)).T
     return played_slots(seed, n, T, k)
 
 
@@ -436,7 +436,7 @@ def main() -> None:
                 k: np.concatenate([c[k], v]) for k, v in mine.items() if k in c
             }  # fmt: skip
     t_collect = time.perf_counter() - t0
-    env_slots = fit_prefix(data, args) if args.fit_episodes is not None else None
+    env_slots = fit_prefix(data, args, sc.T) if args.fit_episodes is not None else None
     heads, fit = {}, {}
     missing = sorted(set(args.learn) - set(data))
     if missing:
