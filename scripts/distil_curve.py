@@ -70,7 +70,6 @@ def main() -> None:
             raise SystemExit(f"distil_curve: no result.json in {run}")
         whole = json.loads((run / "result.json").read_text())
         pts.append([point(run, f, wide, margin, whole) for f in args.fits])
-    pts.sort(key=lambda row: row[-1]["slots"])
     cols = {k: np.array([[p[k] for p in row] for row in pts]) for k in pts[0][0]}
     order = np.argsort(cols["slots"].mean(axis=0))
     cols = {k: v[:, order] for k, v in cols.items()}
