@@ -135,6 +135,7 @@ class RolloutPlanner:
         self.width = {d: (getattr(sim, "M" if d == "lt" else "N"), n[d]) for d in self.decisions}
         self.n_cand = 1 + sum(k * (a - 1) for k, a in self.width.values())
         self.batch = Simulator(sim.sc, batch_size=self.n_cand * mc, seed=0)
+        self.batch.draw_under_override = False  # every slot's requests are the futures'
         self.policy = base_policy.on(self.batch)
 
     # -------------------------------------------------------------- futures

@@ -74,7 +74,9 @@ def ap_popularity(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray
     if req is None:
         counts = np.zeros((B, sim.C))
     else:
-        counts = np.stack([np.bincount(r[r >= 0], minlength=sim.C) for r in req]).astype(float)
+        C1 = sim.C + 1  # one bincount over all rows: type + 1 in row b's block, column 0 = -1
+        flat = (req + (np.arange(B)[:, None] * C1 + 1)).ravel()
+        counts = np.bincount(flat, minlength=B * C1).reshape(B, C1)[:, 1:].astype(float)
     score = counts @ sim.placements.T.astype(float)  # (B, P)
     score = np.broadcast_to(score[:, None, :], (B, M, score.shape[1]))
     return _masked_argmax(score, obs["mask_ap"], rng)

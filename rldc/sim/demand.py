@@ -31,7 +31,11 @@ def zipf_rank(
 
 def draw(sim: Simulator, override: IntArray | None = None) -> tuple[IntArray, NDArray[np.bool_]]:
     """This slot's requests (B, K): a task type per device or -1, and who requests. ``override``
-    replaces the draw (the generator still advances, so the episode's later draws are unchanged)."""
+    replaces the draw; the generator still advances, so the episode's later draws are unchanged,
+    unless ``sim.draw_under_override`` is False (a batch whose every slot's requests are given,
+    as the rollout planner's: the draw would be thrown away)."""
+    if override is not None and not sim.draw_under_override:
+        return override, override >= 0
     B, k = sim.B, sim._k
     u = sim.rng.random((2, B, sim.K))
     requesting = u[0] < k.p_request

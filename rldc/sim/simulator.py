@@ -109,6 +109,9 @@ class Simulator:
         self._absent_L = sc.leaders_absent  # D15 followers_only: leaders take no part
         self._no_dele = sc.no_swarm and not sc.flat  # D15 swarm_geometry: DC stays, TD = 0
         self._init_caches()
+        #: False: a ``requests`` override skips the demand draw instead of advancing the
+        #: generator past it (``demand.draw``); for batches whose every slot's requests are given.
+        self.draw_under_override = True
         self.seed(seed)
         self.reset()
 
@@ -380,7 +383,8 @@ class Simulator:
         """Execute one slot in every environment; returns (and stores) the slot record.
 
         ``requests`` (B,K) optionally replaces this slot's random demand: a task type per device,
-        or -1 for no request (tests and reference implementations use it; the RNG still advances).
+        or -1 for no request (tests and reference implementations use it; the RNG still advances
+        unless ``draw_under_override`` is False, see ``demand.draw``).
         """
         a_er, a_ap, a_dc, a_td, a_mv = self._check_actions(actions)
         override = None if requests is None else self._check_requests(requests)
