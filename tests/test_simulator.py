@@ -814,6 +814,23 @@ def test_requests_override_and_action_validation():
     assert rec["ee"].tolist() == [0.0, 0.0]  # energy is spent, no task: 0 bit/J
 
 
+def test_a_requests_override_advances_the_generator_unless_told_not_to():
+    """The same slots with the same given requests: identical records either way; the generator
+    advances past each slot's draw by default (later episodes' draws unchanged) and stays put
+    with ``draw_under_override = False`` (the rollout planner's batch)."""
+    a, b = Simulator(Scenario(), batch_size=2, seed=3), Simulator(Scenario(), batch_size=2, seed=3)
+    b.draw_under_override = False
+    start = b.rng.bit_generator.state
+    req = np.random.default_rng(0).integers(-1, a.C, size=(3, 2, a.K))
+    for t in range(3):
+        acts = random_actions(a, np.random.default_rng(t))
+        ra, rb = a.step(acts, requests=req[t]), b.step(acts, requests=req[t])
+        for k in ra:
+            np.testing.assert_array_equal(ra[k], rb[k], err_msg=k)
+    assert b.rng.bit_generator.state == start
+    assert a.rng.bit_generator.state != start
+
+
 def test_no_devices_runs():
     sim = Simulator(Scenario(K=0), batch_size=2, seed=0)
     rng = np.random.default_rng(0)
