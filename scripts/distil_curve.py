@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rldc.analysis.plots import curve_axes, save_curve
 from rldc.analysis.stats import mean_ci
 
 
@@ -76,12 +77,7 @@ def main() -> None:
     x = cols["slots"].mean(axis=0)
     est = [mean_ci(cols["ee"][:, i]) for i in range(x.size)]
     bar = float(cols["greedy"].mean())
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = curve_axes()
     m = np.array([e.mean for e in est])
     h = np.nan_to_num(np.array([e.ci95 for e in est]))
     ax.plot(x, m, marker="o", label=f"distilled head (n={len(pts)} seeds, margin {args.margin:g})")
@@ -90,15 +86,12 @@ def main() -> None:
     ax.text(
         0.01, bar, f"greedy {bar:.0f}", va="bottom", fontsize=8, transform=ax.get_yaxis_transform()
     )
-    ax.set_xlabel("environment-slots collected (greedy's play; the planner's labels on top)")
-    ax.set_ylabel(f"evaluation E^effi, episodes {args.wide[0]}-{sum(args.wide) - 1} (bit/J)")
-    ax.set_title(args.title)
-    ax.legend(fontsize=8, loc="lower right")
-    ax.grid(alpha=0.3)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(out.with_suffix(".png"), dpi=120)
+    save_curve(
+        fig, ax, args.title,
+        "environment-slots collected (greedy's play; the planner's labels on top)",
+        f"evaluation E^effi, episodes {args.wide[0]}-{sum(args.wide) - 1} (bit/J)", out,
+    )  # fmt: skip
     md = [
         f"runs: {', '.join(str(r) for r in args.runs)}; evaluation episodes "
         f"{args.wide[0]}-{sum(args.wide) - 1}, margin {args.margin:g}; greedy {bar:.1f} "

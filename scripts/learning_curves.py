@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rldc.analysis.plots import curve_axes, save_curve
 from rldc.analysis.stats import mean_ci
 
 
@@ -66,12 +67,7 @@ def main() -> None:
     args = ap.parse_args()
     if not args.series:
         raise SystemExit("learning_curves: give at least one --series LABEL=GLOB")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = curve_axes()
     lines = {}
     for spec in args.line:
         label, pattern = _split(spec)
@@ -102,15 +98,8 @@ def main() -> None:
             f"| {label} | {end.fmt()} | {seeds} | {runs[0]['train_slots']} | "
             f"{np.mean([r['wall_s'] for r in runs]):.0f} | {'; '.join(ttq) or '-'} |"
         )
-    ax.set_xlabel("training environment-slots")
-    ax.set_ylabel("evaluation E^effi (bit/J)")
-    ax.set_title(args.title)
-    ax.legend(fontsize=8, loc="lower right")
-    ax.grid(alpha=0.3)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(out.with_suffix(".png"), dpi=120)
+    save_curve(fig, ax, args.title, "training environment-slots", "evaluation E^effi (bit/J)", out)
     md = [
         "| series | final eval E^effi (bit/J, mean ± 95% CI over seeds) | seeds | env-slots/run "
         "| wall s/run | time to quality (first eval above the line) |",

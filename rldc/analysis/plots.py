@@ -1,5 +1,6 @@
 """The figures of a sweep: efficiency per series over the swept parameter with 95% bands (Figs.
-2-4), and the ablation bar chart (matplotlib, Agg backend, imported on first use)."""
+2-4), the ablation bar chart, and the axes and saving of the learning-curve scripts' figures
+(matplotlib, Agg backend, imported on first use)."""
 
 from __future__ import annotations
 
@@ -38,6 +39,27 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def curve_axes(figsize: tuple[float, float] = (7.0, 4.2)):
+    """A new (figure, axes) for a learning curve (the scripts' efficiency against slots)."""
+    return _pyplot().subplots(figsize=figsize)
+
+
+def save_curve(fig, ax, title: str, xlabel: str, ylabel: str, out: str | Path) -> Path:
+    """Label, legend and grid a learning curve's axes, save it as ``out`` with suffix .png
+    (folders made), close it; returns the PNG's path."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    png = Path(out).with_suffix(".png")
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    _pyplot().close(fig)
+    return png
 
 
 def plot_points(points: Sequence[Point], info: SweepInfo, path: str | Path,
