@@ -185,6 +185,24 @@ if [[ $stage == all || $stage == distil ]]; then
   python scripts/distil_curve.py runs/distil_large_lt/s50? --fits fit60 fit120 fit240 fit480 \
     --out docs/figures/distil_curve_large --title "distilled LT head, env=large"
   python scripts/distil_table.py runs/distil_large_lt/s50? --wide 0 50 > docs/figures/distil_large_lt.md
+  # session 10: cheaper labels at env=large (2 futures, the faster planner batch), 1,600 episodes
+  for s in 601 602 603; do
+    r=runs/distil_large_lt_mc2/s$s
+    python scripts/rollout_distil.py $LARGE --seed $s --plan lt --label-slots 8 --mc 2 --episodes 1600 \
+      --workers 2 --eval-episodes 10 --margins 0 5 10 25 --out $r
+    python scripts/rollout_distil.py $LARGE --out $r --evaluate 0 50 --margins 0 5 10 25
+  done
+  for s in 601 602 603; do
+    r=runs/distil_large_lt_mc2/s$s
+    for n in 200 400 800 1600; do
+      python scripts/rollout_distil.py $LARGE --seed $s --episodes 0 --pool $r --fit-episodes $n --plan lt \
+        --margins 0 --eval-episodes 2 --out $r/fit$n
+      python scripts/rollout_distil.py $LARGE --out $r/fit$n --evaluate 0 50 --margins 0
+    done
+  done
+  python scripts/distil_curve.py runs/distil_large_lt_mc2/s60? --fits fit200 fit400 fit800 fit1600 \
+    --out docs/figures/distil_curve_large_mc2 --title "distilled LT head, env=large, 2 futures"
+  python scripts/distil_table.py runs/distil_large_lt_mc2/s60? --wide 0 50 > docs/figures/distil_large_lt_mc2.md
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
