@@ -199,6 +199,8 @@ if [[ $stage == all || $stage == distil ]]; then
         --margins 0 --eval-episodes 2 --out $r/fit$n
       python scripts/rollout_distil.py $LARGE --out $r/fit$n --evaluate 0 50 --margins 0
     done
+    python scripts/rollout_distil.py --out $r --evaluate 0 10 --margins 0 --tag xlarge \
+      M=30 N=270 K=50000 W=25000 l_over_q=4 T=50
   done
   python scripts/distil_curve.py runs/distil_large_lt_mc2/s60? --fits fit200 fit400 fit800 fit1600 \
     --out docs/figures/distil_curve_large_mc2 --title "distilled LT head, env=large, 2 futures"
