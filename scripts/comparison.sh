@@ -205,6 +205,13 @@ if [[ $stage == all || $stage == distil ]]; then
   python scripts/distil_curve.py runs/distil_large_lt_mc2/s60? --fits fit200 fit400 fit800 fit1600 \
     --out docs/figures/distil_curve_large_mc2 --title "distilled LT head, env=large, 2 futures"
   python scripts/distil_table.py runs/distil_large_lt_mc2/s60? --wide 0 50 > docs/figures/distil_large_lt_mc2.md
+  # session 10: the paper-scale 20-minute recipe with 2 futures and 9,000 layouts (three seeds)
+  for s in 95 96 97; do
+    python scripts/rollout_distil.py --seed $s --episodes 9000 --label-slots 8 --mc 2 --plan lt --workers 2 \
+      --margins 0 25 50 100 --out runs/distil_paper_lt_mc2/s$s
+    python scripts/rollout_distil.py --out runs/distil_paper_lt_mc2/s$s --evaluate 0 50 --margins 0 25
+  done
+  python scripts/distil_table.py runs/distil_paper_lt_mc2/s9? --wide 0 50 > docs/figures/distil_paper_lt_mc2.md
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps
