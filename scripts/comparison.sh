@@ -166,45 +166,40 @@ if [[ $stage == all || $stage == distil ]]; then
   done
   python scripts/distil_curve.py runs/distil_layouts_lt_mc4/s9? --fits fit1000 fit2000 fit4000 fit7000 \
     --out docs/figures/distil_curve_paper --title "distilled LT head, paper scale (20-minute runs)"
-  # session 9: the same recipe at env=large (480 episodes, two processes), its curve, and its
-  # heads at env=xlarge zero-shot
+  # LT distilled at env=large: the runs of seeds 5.. one after another (two processes each),
+  # their evaluation on episodes 0-49, the data curve (refits on the first N episodes), the heads
+  # at env=xlarge zero-shot, then docs/figures/distil_curve_large<SUFFIX> and distil_large_lt<SUFFIX>.
+  #   large_lt DIR SUFFIX MC EPISODES "MARGINS" "FIT EPISODES" TITLE SEED...
   LARGE="M=10 N=90 K=10000 W=11200 l_over_q=4 T=50"
-  for s in 501 502 503; do
-    r=runs/distil_large_lt/s$s
-    python scripts/rollout_distil.py $LARGE --seed $s --plan lt --label-slots 8 --mc 4 --episodes 480 \
-      --workers 2 --eval-episodes 10 --margins 0 5 10 25 50 --out $r
-    python scripts/rollout_distil.py $LARGE --out $r --evaluate 0 50 --margins 0 5 10 25 50
-    for n in 60 120 240 480; do
-      python scripts/rollout_distil.py $LARGE --seed $s --episodes 0 --pool $r --fit-episodes $n --plan lt \
-        --margins 0 --eval-episodes 2 --out $r/fit$n
-      python scripts/rollout_distil.py $LARGE --out $r/fit$n --evaluate 0 50 --margins 0
+  large_lt() {
+    local dir=$1 suffix=$2 mc=$3 eps=$4 margins=$5 fits=$6 title=$7 s n r
+    shift 7
+    for s in "$@"; do
+      r=$dir/s$s
+      python scripts/rollout_distil.py $LARGE --seed $s --plan lt --label-slots 8 --mc $mc --episodes $eps \
+        --workers 2 --eval-episodes 10 --margins $margins --out $r
+      python scripts/rollout_distil.py $LARGE --out $r --evaluate 0 50 --margins $margins
     done
-    python scripts/rollout_distil.py --out $r --evaluate 0 10 --margins 0 --tag xlarge \
-      M=30 N=270 K=50000 W=25000 l_over_q=4 T=50
-  done
-  python scripts/distil_curve.py runs/distil_large_lt/s50? --fits fit60 fit120 fit240 fit480 \
-    --out docs/figures/distil_curve_large --title "distilled LT head, env=large"
-  python scripts/distil_table.py runs/distil_large_lt/s50? --wide 0 50 > docs/figures/distil_large_lt.md
-  # session 10: cheaper labels at env=large (2 futures, the faster planner batch), 1,600 episodes
-  for s in 601 602 603; do
-    r=runs/distil_large_lt_mc2/s$s
-    python scripts/rollout_distil.py $LARGE --seed $s --plan lt --label-slots 8 --mc 2 --episodes 1600 \
-      --workers 2 --eval-episodes 10 --margins 0 5 10 25 --out $r
-    python scripts/rollout_distil.py $LARGE --out $r --evaluate 0 50 --margins 0 5 10 25
-  done
-  for s in 601 602 603; do
-    r=runs/distil_large_lt_mc2/s$s
-    for n in 200 400 800 1600; do
-      python scripts/rollout_distil.py $LARGE --seed $s --episodes 0 --pool $r --fit-episodes $n --plan lt \
-        --margins 0 --eval-episodes 2 --out $r/fit$n
-      python scripts/rollout_distil.py $LARGE --out $r/fit$n --evaluate 0 50 --margins 0
+    for s in "$@"; do
+      r=$dir/s$s
+      for n in $fits; do
+        python scripts/rollout_distil.py $LARGE --seed $s --episodes 0 --pool $r --fit-episodes $n --plan lt \
+          --margins 0 --eval-episodes 2 --out $r/fit$n
+        python scripts/rollout_distil.py $LARGE --out $r/fit$n --evaluate 0 50 --margins 0
+      done
+      python scripts/rollout_distil.py --out $r --evaluate 0 10 --margins 0 --tag xlarge \
+        M=30 N=270 K=50000 W=25000 l_over_q=4 T=50
     done
-    python scripts/rollout_distil.py --out $r --evaluate 0 10 --margins 0 --tag xlarge \
-      M=30 N=270 K=50000 W=25000 l_over_q=4 T=50
-  done
-  python scripts/distil_curve.py runs/distil_large_lt_mc2/s60? --fits fit200 fit400 fit800 fit1600 \
-    --out docs/figures/distil_curve_large_mc2 --title "distilled LT head, env=large, 2 futures"
-  python scripts/distil_table.py runs/distil_large_lt_mc2/s60? --wide 0 50 > docs/figures/distil_large_lt_mc2.md
+    python scripts/distil_curve.py "${@/#/$dir/s}" --fits $(printf 'fit%s ' $fits) \
+      --out docs/figures/distil_curve_large$suffix --title "$title"
+    python scripts/distil_table.py "${@/#/$dir/s}" --wide 0 50 > docs/figures/distil_large_lt$suffix.md
+  }
+  # session 9: the paper-scale recipe at env=large (4 futures, 480 episodes)
+  large_lt runs/distil_large_lt "" 4 480 "0 5 10 25 50" "60 120 240 480" \
+    "distilled LT head, env=large" 501 502 503
+  # session 10: cheaper labels (2 futures, the faster planner batch), 1,600 episodes
+  large_lt runs/distil_large_lt_mc2 _mc2 2 1600 "0 5 10 25" "200 400 800 1600" \
+    "distilled LT head, env=large, 2 futures" 601 602 603
   # session 10: the paper-scale 20-minute recipe with 2 futures and 9,000 layouts (three seeds)
   for s in 95 96 97; do
     python scripts/rollout_distil.py --seed $s --episodes 9000 --label-slots 8 --mc 2 --plan lt --workers 2 \
