@@ -166,7 +166,7 @@ if [[ $stage == all || $stage == distil ]]; then
   done
   python scripts/distil_curve.py runs/distil_layouts_lt_mc4/s9? --fits fit1000 fit2000 fit4000 fit7000 \
     --out docs/figures/distil_curve_paper --title "distilled LT head, paper scale (20-minute runs)"
-  # LT distilled at env=large: the runs of seeds 5.. one after another (two processes each),
+  # LT distilled at env=large: the runs of the given seeds one after another (two processes each),
   # their evaluation on episodes 0-49, the data curve (refits on the first N episodes), the heads
   # at env=xlarge zero-shot, then docs/figures/distil_curve_large<SUFFIX> and distil_large_lt<SUFFIX>.
   #   large_lt DIR SUFFIX MC EPISODES "MARGINS" "FIT EPISODES" TITLE SEED...

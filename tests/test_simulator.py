@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from rldc.algos.rules import random_actions
+from rldc.algos.rules import ap_popularity, random_actions
 from rldc.model.scenario import Scenario
 from rldc.sim.simulator import MOVES, Simulator
 from tests.oracles.reference import reference_from_record
@@ -829,6 +829,30 @@ def test_a_requests_override_advances_the_generator_unless_told_not_to():
             np.testing.assert_array_equal(ra[k], rb[k], err_msg=k)
     assert b.rng.bit_generator.state == start
     assert a.rng.bit_generator.state != start
+
+
+def test_ap_popularity_installs_a_valid_placement_covering_most_of_last_slots_requests() -> None:
+    """Oracle: per environment, the requests per type counted with a loop, each placement's
+    coverage recomputed; the rule's pick (every leader's) is valid and reaches the best valid
+    coverage. Requests of -1 (none) must not count as a type."""
+    sim = Simulator(Scenario(M=2, N=4, K=60, W=900.0, T=6), batch_size=5, seed=0)
+    obs = sim.reset(seed=4)
+    rng = np.random.default_rng(2)
+    req = rng.integers(-1, sim.C, size=(5, sim.K))
+    req[0] = -1  # nothing requested: every valid placement ties
+    req[1, : sim.K // 2] = -1
+    sim.slot_record = {"requests": req}
+    pick = ap_popularity(sim, obs, np.random.default_rng(0))
+    for b in range(5):
+        counts = np.zeros(sim.C)
+        for r in req[b]:
+            if r >= 0:
+                counts[r] += 1
+        cover = np.array([counts[list(np.nonzero(p)[0])].sum() for p in sim.placements])
+        for m in range(sim.M):
+            valid = obs["mask_ap"][b, m]
+            assert valid[pick[b, m]], (b, m)
+            assert cover[pick[b, m]] == cover[valid].max(), (b, m)
 
 
 def test_no_devices_runs():
