@@ -342,6 +342,9 @@ def main() -> None:
     ap.add_argument("--rule", action=argparse.BooleanOptionalAction, default=True,
                     help="the heads also read greedy's action (rule_block)")  # fmt: skip
     ap.add_argument("--hidden", type=int, default=128, help="width of the heads' 2 layers")
+    ap.add_argument("--members", type=int, default=1,
+                    help="networks per head, fitted on the same rows from their own seeds; "
+                    "the head acts on their mean (a deep ensemble)")  # fmt: skip
     ap.add_argument(
         "--label-slots",
         type=int,
@@ -355,6 +358,14 @@ def main() -> None:
         type=float,
         default=None,
         help="gains below -FLOOR are raised to -FLOOR before the fit (bit/J)",
+    )
+    ap.add_argument(
+        "--se-weight",
+        type=float,
+        default=None,
+        metavar="TAU",
+        help="weight each gain by TAU^2 / (SE^2 + TAU^2) in the fit, SE its label's standard "
+        "error over the futures (bit/J): noisy labels count less",
     )
     ap.add_argument("--plan", nargs="+", choices=DECIDED, default=list(DECIDED),
                     help="the decisions the collecting planner changes and labels")  # fmt: skip
@@ -390,8 +401,12 @@ def main() -> None:
     args = ap.parse_args()
     if args.horizon < 1 or args.mc < 2 or args.epochs < 1 or args.hidden < 1:
         raise SystemExit("rollout_distil: --horizon >= 1, --mc >= 2, --epochs, --hidden >= 1")
+    if args.members < 1:
+        raise SystemExit(f"rollout_distil: --members={args.members}: must be >= 1")
     if args.workers < 1:
         raise SystemExit(f"rollout_distil: --workers={args.workers}: must be >= 1")
+    if args.se_weight is not None and not args.se_weight > 0:
+        raise SystemExit(f"rollout_distil: --se-weight={args.se_weight}: must be > 0 (bit/J)")
     if args.floor is not None and args.floor < 0:
         raise SystemExit("rollout_distil: --floor must be >= 0 (gains below -FLOOR are raised)")
     if args.episodes < 2 and not (args.episodes == 0 and args.pool):
@@ -442,14 +457,15 @@ def main() -> None:
     if missing:
         raise SystemExit(f"rollout_distil: the data hold no gains of {missing} (see --plan)")
     for i, d in enumerate(args.learn):
-        x, g, _, m, _ = agent_rows(data[d], args.rule)
+        x, g, se, m, _ = agent_rows(data[d], args.rule)
+        w = None if args.se_weight is None else args.se_weight**2 / (se**2 + args.se_weight**2)
         n_rows = len(x)
         heads[d] = AdvantageHead(
             x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d),
-            rule=args.rule,
+            rule=args.rule, members=args.members,
         )  # fmt: skip
         floor = None if args.floor is None else -args.floor
-        fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i, floor=floor)
+        fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i, floor=floor, weight=w)
         print(f"fit {d}: rows {n_rows}, mse train {fit[d][0]:.0f} held-out {fit[d][1]:.0f} "
               f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
     torch.save(
@@ -463,9 +479,9 @@ def main() -> None:
         "fit_slots": {d: int(data[d]["x"].shape[0]) for d in args.learn},
         "horizon": args.horizon, "mc": args.mc, "plan": args.plan, "wall_collect_s": t_collect,
         "wall_fit_s": t_fit - t_collect, "fit_mse": fit,
-        "rule": args.rule, "hidden": args.hidden, "learn": args.learn,
+        "rule": args.rule, "hidden": args.hidden, "members": args.members, "learn": args.learn,
         "pool": [str(p) for p in args.pool], "label_slots": args.label_slots,
-        "floor": args.floor, "workers": args.workers,
+        "floor": args.floor, "se_weight": args.se_weight, "workers": args.workers,
         **choose_and_test(sc, heads, args.margins, args.seed, args.eval_episodes, args.rule),
     }  # fmt: skip
     res["wall_s"] = time.perf_counter() - t0

@@ -186,6 +186,69 @@ def test_fit_with_a_floor_fits_the_raised_gains() -> None:
     assert err < 0.05 * (np.maximum(g[:, 0], -10.0) ** 2).mean(), err
 
 
+def test_an_ensemble_head_acts_on_its_members_mean_and_reloads_whole(tmp_path) -> None:
+    """--members K: K networks from their own seeds, each fitted on the same rows; the head's
+    gains are the mean of the members' outputs (recomputed here member by member), member 0 is
+    exactly the one-network head of the same seeds, and load_heads rebuilds all K. Catches
+    members sharing seeds or weights, a fit that trains only the first, a prediction that reads
+    one member, and a file that keeps one."""
+    import torch
+
+    from rldc.learners.distilled import load_heads
+
+    mod = _script()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(600, 4)).astype(np.float32)
+    g = np.stack([40.0 * x[:, 0] * x[:, 1], 10.0 * x[:, 2]], axis=1).astype(np.float32)
+    m = rng.random((600, 2)) < 0.8
+    one = mod.AdvantageHead(4, 2, hidden=16, seed=5)
+    one.fit(x, g, m, epochs=3, seed=9)
+    ens = mod.AdvantageHead(4, 2, hidden=16, seed=5, members=3)
+    untrained = [[p.clone() for p in net.parameters()] for net in ens.nets]
+    assert not torch.equal(untrained[0][0], untrained[1][0])  # their own initial weights
+    ens.fit(x, g, m, epochs=3, seed=9)
+    assert ens.members == 3 and ens.size() == 3 * one.size()
+    for a, b in zip(one.net.parameters(), ens.nets[0].parameters()):
+        assert torch.equal(a, b)  # member 0: the one-network head
+    for net, before in zip(ens.nets, untrained):
+        assert any(not torch.equal(p, q) for p, q in zip(net.parameters(), before))  # all fitted
+    w = [np.concatenate([p.detach().numpy().ravel() for p in n.parameters()]) for n in ens.nets]
+    assert not np.allclose(w[1], w[2]) and not np.allclose(w[0], w[1])  # their own seeds
+    with torch.no_grad():
+        outs = [net(torch.from_numpy(x)).numpy() for net in ens.nets]
+    want = np.mean(outs, axis=0) * ens.scale
+    np.testing.assert_allclose(ens.q_values(x, np.ones_like(m)), want, rtol=1e-5, atol=1e-4)
+    assert not np.allclose(want, outs[0] * ens.scale, atol=1e-3)  # the mean is not member 0
+    torch.save({"lt": {**ens.state_dict(), "rule": False}}, tmp_path / "heads.pt")
+    back = load_heads(tmp_path / "heads.pt")["lt"]
+    assert back.members == 3
+    np.testing.assert_array_equal(back.q_values(x, m), ens.q_values(x, m))
+    assert "members" not in one.state_dict()  # a one-network file is as before
+    with pytest.raises(ValueError, match="members=0"):
+        mod.AdvantageHead(4, 2, members=0)
+
+
+def test_fit_weights_each_target_and_reports_the_unweighted_error() -> None:
+    """weight: one input, targets +10 (weight 1) and -30 (weight 1/9) in equal numbers: the
+    weighted least-squares answer is (10 - 30/9) / (1 + 1/9) = 6; unweighted it is -10. The MSE
+    returned is the plain one of that prediction (hand-computed). Bad weights are refused."""
+    mod = _script()
+    x = np.ones((4000, 1), dtype=np.float32)
+    g = np.where(np.arange(4000)[:, None] % 2 == 0, 10.0, -30.0).astype(np.float32)
+    m = np.ones_like(g, dtype=bool)
+    w = np.where(g > 0, 1.0, 1.0 / 9.0).astype(np.float32)
+    preds, trs = [], []
+    for weight in (w, None):
+        h = mod.AdvantageHead(1, 1, hidden=8, seed=3)
+        trs.append(h.fit(x, g, m, epochs=40, seed=4, held_out=0.0, weight=weight)[0])
+        preds.append(float(h.q_values(x[:1], m[:1])[0, 0]))
+    assert preds[0] == pytest.approx(6.0, abs=1.0) and preds[1] == pytest.approx(-10.0, abs=1.0)
+    for p, tr in zip(preds, trs):  # plain MSE of the prediction: about 656 and 400
+        assert tr == pytest.approx(((p - g) ** 2).mean(), rel=0.01)
+    with pytest.raises(ValueError, match="weight"):
+        h.fit(x, g, m, epochs=1, seed=4, weight=-w)
+
+
 def test_evaluate_reloads_the_saved_heads(tmp_path, monkeypatch) -> None:
     """--evaluate: the heads saved by a run, reloaded, act as the fitted ones did (same scores at
     the run's own margins) and at an unreachable margin are exactly greedy (ratio 1 in every

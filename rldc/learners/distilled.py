@@ -28,6 +28,8 @@ from rldc.learners.config import DistilledConfig, heads_file
 
 __all__ = ["AdvantageHead", "DistilledFactory", "load_heads"]
 
+MEMBER_STRIDE = 7919  # member k's weights and shuffles: seed + k * MEMBER_STRIDE
+
 
 class AdvantageHead:
     """A decision's learned advantage over the heuristic: an MLP features -> gain per action
@@ -36,16 +38,38 @@ class AdvantageHead:
 
     def __init__(
         self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0,
-        rule: bool | None = None,
+        rule: bool | None = None, members: int = 1,
     ) -> None:  # fmt: skip
+        if members < 1:
+            raise ValueError(f"members={members!r}: must be >= 1")
+        self.nets = [self._mlp(n_in, n_actions, hidden, seed + MEMBER_STRIDE * k)
+                     for k in range(members)]  # fmt: skip
+        self.scale = 1.0  # targets are divided by it while fitting
+        self.rule = rule  # whether the inputs end with the rule block (None: not recorded)
+
+    @staticmethod
+    def _mlp(n_in: int, n_actions: int, hidden: int, seed: int) -> nn.Sequential:
         with torch.random.fork_rng(devices=[]):  # seeded weights; torch's global stream kept
             torch.manual_seed(seed)
-            self.net = nn.Sequential(
+            return nn.Sequential(
                 nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
                 nn.Linear(hidden, n_actions),
             )  # fmt: skip
-        self.scale = 1.0  # targets are divided by it while fitting
-        self.rule = rule  # whether the inputs end with the rule block (None: not recorded)
+
+    @property
+    def net(self) -> nn.Sequential:
+        """The first member (the whole head when ``members`` = 1)."""
+        return self.nets[0]
+
+    @property
+    def members(self) -> int:
+        return len(self.nets)
+
+    def _predict(self, x: torch.Tensor) -> torch.Tensor:
+        """The members' mean prediction (targets / scale)."""
+        if len(self.nets) == 1:
+            return self.nets[0](x)
+        return torch.stack([net(x) for net in self.nets]).mean(0)
 
     @property
     def n_in(self) -> int:
@@ -57,32 +81,39 @@ class AdvantageHead:
 
     def fit(
         self, x: np.ndarray, g: np.ndarray, m: np.ndarray, epochs: int, seed: int,
-        floor: float | None = None, held_out: float = 0.1,
+        floor: float | None = None, held_out: float = 0.1, weight: np.ndarray | None = None,
     ) -> tuple[float, float]:  # fmt: skip
         """Masked MSE regression of the gains ``g`` (rows, A) on ``x`` (rows, F); the last 10%
         of the rows (the last episodes; ``held_out``) are held out. ``floor``: gains below it are
         raised to it first (acting only asks which action beats greedy's; how much worse a bad
-        action is does not matter, and it dominates the squared error). Returns (train,
+        action is does not matter, and it dominates the squared error). ``weight`` (rows, A),
+        >= 0: each target's weight in the training loss (say the inverse of its label noise);
+        the MSEs returned are unweighted. With ``members`` > 1 every member is fitted in turn
+        (its own weights and shuffles) and the MSEs are of their mean. Returns (train,
         held-out) MSE in (bit/J)^2 of the targets fitted."""
         if floor is not None:
             g = np.maximum(g, floor)
         valid = m.astype(np.float32)
         self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
+        if weight is not None and (weight.shape != g.shape or not (weight >= 0).all()):
+            raise ValueError(f"weight: must be >= 0 of shape {g.shape} (got {weight.shape})")
         X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
+        Wt = V if weight is None else V * torch.as_tensor(weight, dtype=torch.float32)
         cut = len(X) - int(held_out * len(X))
-        gen = torch.Generator().manual_seed(seed)
-        opt = torch.optim.Adam(self.net.parameters(), lr=1e-3)
 
-        def loss(i: torch.Tensor) -> torch.Tensor:
-            err = (self.net(X[i]) - Y[i]) ** 2 * V[i]
-            return err.sum() / V[i].sum().clamp(min=1.0)
+        def loss(i: torch.Tensor, f=self._predict, w: torch.Tensor = V) -> torch.Tensor:
+            err = (f(X[i]) - Y[i]) ** 2 * w[i]
+            return err.sum() / w[i].sum().clamp(min=1.0)
 
-        for _ in range(epochs):
-            for i in torch.randperm(cut, generator=gen).split(256):
-                opt.zero_grad()
-                loss(i).backward()
-                opt.step()
-        with torch.no_grad():
+        for k, net in enumerate(self.nets):  # each member: its own weights and shuffles
+            gen = torch.Generator().manual_seed(seed + MEMBER_STRIDE * k)
+            opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+            for _ in range(epochs):
+                for i in torch.randperm(cut, generator=gen).split(256):
+                    opt.zero_grad()
+                    loss(i, net, Wt).backward()
+                    opt.step()
+        with torch.no_grad():  # of the members' mean, what acting reads
             tr = float(loss(torch.arange(cut))) * self.scale**2
             ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2 if cut < len(X) else np.nan
         return tr, ho
@@ -90,7 +121,8 @@ class AdvantageHead:
     def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False."""
         with torch.no_grad():
-            q = self.net(torch.from_numpy(np.array(state, dtype=np.float32))).numpy() * self.scale
+            x = torch.from_numpy(np.array(state, dtype=np.float32))
+            q = self._predict(x).numpy() * self.scale
         return np.where(mask, q, -np.inf)
 
     def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float = 0.0) -> np.ndarray:
@@ -101,14 +133,20 @@ class AdvantageHead:
         return {}
 
     def size(self) -> int:
-        return sum(p.numel() for p in self.net.parameters())
+        return sum(p.numel() for net in self.nets for p in net.parameters())
 
     def state_dict(self) -> dict:
         out = {"net": self.net.state_dict(), "scale": self.scale}
+        if len(self.nets) > 1:  # the other members (a one-member file is as before)
+            out["members"] = [net.state_dict() for net in self.nets[1:]]
         return out if self.rule is None else {**out, "rule": self.rule}
 
     def load_state_dict(self, d: dict) -> None:
-        self.net.load_state_dict(d["net"])
+        more = d.get("members", [])
+        if len(more) != len(self.nets) - 1:
+            raise ValueError(f"state of {len(more) + 1} members, this head has {len(self.nets)}")
+        for net, sd in zip(self.nets, [d["net"], *more]):
+            net.load_state_dict(sd)
         self.scale = float(d["scale"])
         if "rule" in d:  # saved by rollout_distil.py since the rule flag was recorded
             self.rule = bool(d["rule"])
@@ -126,7 +164,7 @@ def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
         heads = {}
         for d, sd in state.items():  # nn.Sequential keys: 0 (in -> hidden), 2, 4 (hidden -> A)
             (hidden, n_in), n_out = sd["net"]["0.weight"].shape, sd["net"]["4.weight"].shape[0]
-            heads[d] = AdvantageHead(n_in, n_out, hidden)
+            heads[d] = AdvantageHead(n_in, n_out, hidden, members=1 + len(sd.get("members", [])))
             heads[d].load_state_dict(sd)  # with its recorded rule flag, where there is one
     except Exception as err:  # noqa: BLE001 - pickle, key and shape errors alike: one line
         raise ValueError(f"heads={str(path)!r}: not a heads.pt of scripts/rollout_distil.py "
