@@ -58,7 +58,7 @@ from rldc.algos.rollout import DECIDED, RolloutPlanner
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.envs.features import EncoderCache, FeatureEncoder
-from rldc.learners.distilled import AdvantageHead, load_heads
+from rldc.learners.distilled import MEMBER_STRIDE, AdvantageHead, load_heads
 from rldc.model.scenario import Scenario
 from rldc.run import seeds
 from rldc.run.experiment import evaluate
@@ -164,6 +164,29 @@ def _collect_episodes(
             print(f"collect episode {e} ({n_done} of {len(episodes)} here): "
                   f"{time.perf_counter() - t_start:.0f} s", flush=True)  # fmt: skip
     return {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
+
+
+def fit_head(
+    x: np.ndarray, g: np.ndarray, m: np.ndarray, hidden: int, seed: int, fit_seed: int,
+    epochs: int, rule: bool, members: int = 1, floor: float | None = None,
+    weight: np.ndarray | None = None, workers: int = 1,
+) -> tuple[AdvantageHead, tuple[float, float]]:  # fmt: skip
+    """One decision's head of ``members`` networks (weights from ``seed``, shuffles from
+    ``fit_seed``) fitted on the agent-rows ``x``, ``g``, ``m``; with ``workers`` > 1 the members
+    are fitted in that many processes and joined (the same head as one process fits). Returns
+    the head and its (train, held-out) MSE."""
+    if workers > 1 and members > 1:
+        here = str(Path(__file__).resolve().parent)  # spawned workers import this script
+        if here not in sys.path:
+            sys.path.insert(0, here)
+        jobs = [(x, g, m, hidden, seed + MEMBER_STRIDE * k, fit_seed + MEMBER_STRIDE * k, epochs,
+                 rule, 1, floor, weight) for k in range(members)]  # fmt: skip
+        with mp.get_context("spawn").Pool(min(workers, members)) as pool:
+            parts = pool.starmap(fit_head, jobs)
+        head = AdvantageHead.join([h for h, _ in parts])
+        return head, head.mse(x, g, m, floor)
+    head = AdvantageHead(x.shape[1], g.shape[1], hidden, seed=seed, rule=rule, members=members)
+    return head, head.fit(x, g, m, epochs, seed=fit_seed, floor=floor, weight=weight)
 
 
 def policy(
@@ -352,7 +375,8 @@ def main() -> None:
         help="label only this many random slots per greedy episode (collect)",
     )
     ap.add_argument("--workers", type=int, default=1,
-                    help="processes collecting (the data do not depend on it)")  # fmt: skip
+                    help="processes collecting, and fitting a head's --members (the data and "
+                    "heads do not depend on it)")  # fmt: skip
     ap.add_argument(
         "--floor",
         type=float,
@@ -460,12 +484,11 @@ def main() -> None:
         x, g, se, m, _ = agent_rows(data[d], args.rule)
         w = None if args.se_weight is None else args.se_weight**2 / (se**2 + args.se_weight**2)
         n_rows = len(x)
-        heads[d] = AdvantageHead(
-            x.shape[1], g.shape[1], args.hidden, seed=seeds.decision_seed(args.seed, d),
-            rule=args.rule, members=args.members,
-        )  # fmt: skip
         floor = None if args.floor is None else -args.floor
-        fit[d] = heads[d].fit(x, g, m, args.epochs, seed=args.seed + i, floor=floor, weight=w)
+        heads[d], fit[d] = fit_head(
+            x, g, m, args.hidden, seeds.decision_seed(args.seed, d), args.seed + i, args.epochs,
+            args.rule, args.members, floor, w, args.workers,
+        )  # fmt: skip
         print(f"fit {d}: rows {n_rows}, mse train {fit[d][0]:.0f} held-out {fit[d][1]:.0f} "
               f"(target rms {heads[d].scale:.0f})", flush=True)  # fmt: skip
     torch.save(

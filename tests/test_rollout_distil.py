@@ -228,6 +228,34 @@ def test_an_ensemble_head_acts_on_its_members_mean_and_reloads_whole(tmp_path) -
         mod.AdvantageHead(4, 2, members=0)
 
 
+def test_members_fitted_in_processes_join_to_the_head_one_process_fits() -> None:
+    """fit_head(workers=2): the members fitted apart and joined are bit-identical to the
+    sequentially fitted ensemble, with the same reported MSEs. Catches a member given another
+    seed or shuffle in the parallel path, a join that drops or reorders members, and a scale
+    not carried over."""
+    import torch
+
+    from rldc.learners.distilled import AdvantageHead
+
+    mod = _script()
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(400, 3)).astype(np.float32)
+    g = (30.0 * x[:, :2] * x[:, 2:]).astype(np.float32)
+    m = rng.random((400, 2)) < 0.9
+    seq, e1 = mod.fit_head(x, g, m, 8, seed=4, fit_seed=6, epochs=2, rule=True, members=3)
+    par, e2 = mod.fit_head(x, g, m, 8, seed=4, fit_seed=6, epochs=2, rule=True, members=3,
+                           workers=2)  # fmt: skip
+    assert par.members == 3 and (par.scale, par.rule) == (seq.scale, seq.rule)
+    for a, b in zip(seq.nets, par.nets):
+        for p, q in zip(a.parameters(), b.parameters()):
+            assert torch.equal(p, q)
+    assert e1 == pytest.approx(e2, rel=1e-6)
+    other = AdvantageHead(3, 2, 8)
+    other.scale = 2.0
+    with pytest.raises(ValueError, match="join"):
+        AdvantageHead.join([par, other])
+
+
 def test_fit_weights_each_target_and_reports_the_unweighted_error() -> None:
     """weight: one input, targets +10 (weight 1) and -30 (weight 1/9) in equal numbers: the
     weighted least-squares answer is (10 - 30/9) / (1 + 1/9) = 6; unweighted it is -10. The MSE

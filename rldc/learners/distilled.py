@@ -113,10 +113,43 @@ class AdvantageHead:
                     opt.zero_grad()
                     loss(i, net, Wt).backward()
                     opt.step()
-        with torch.no_grad():  # of the members' mean, what acting reads
-            tr = float(loss(torch.arange(cut))) * self.scale**2
-            ho = float(loss(torch.arange(cut, len(X)))) * self.scale**2 if cut < len(X) else np.nan
-        return tr, ho
+        return self.mse(x, g, m, held_out=held_out)
+
+    def mse(
+        self, x: np.ndarray, g: np.ndarray, m: np.ndarray, floor: float | None = None,
+        held_out: float = 0.1,
+    ) -> tuple[float, float]:  # fmt: skip
+        """(train, held-out) masked MSE in (bit/J)^2 of the members' mean prediction (what
+        acting reads) against ``g`` (raised to ``floor``), the rows split as :meth:`fit` does."""
+        if floor is not None:
+            g = np.maximum(g, floor)
+        cut = len(x) - int(held_out * len(x))
+        with torch.no_grad():
+            err = (self._predict(torch.as_tensor(x)).numpy() * self.scale - g) ** 2 * m
+
+        def part(rows: slice) -> float:
+            return float(err[rows].sum() / max(m[rows].sum(), 1.0))
+
+        return part(slice(0, cut)), part(slice(cut, None)) if cut < len(x) else np.nan
+
+    @classmethod
+    def join(cls, heads: list[AdvantageHead]) -> AdvantageHead:
+        """One head whose members are the networks of ``heads`` (in order), fitted apart on the
+        same targets: one-network heads of seeds s + k * MEMBER_STRIDE, each fitted with fit
+        seed f + k * MEMBER_STRIDE, join to exactly the ``len(heads)``-member head of seeds
+        (s, f) (what lets a script fit the members in parallel)."""
+        if not heads:
+            raise ValueError("join: no heads")
+        first = heads[0]
+        for h in heads[1:]:
+            if (h.n_in, h.n_actions, h.scale, h.rule) != (
+                first.n_in, first.n_actions, first.scale, first.rule,
+            ):  # fmt: skip
+                raise ValueError("join: the heads differ in inputs, actions, scale or rule")
+        out = cls.__new__(cls)
+        out.nets = [net for h in heads for net in h.nets]
+        out.scale, out.rule = first.scale, first.rule
+        return out
 
     def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False."""
