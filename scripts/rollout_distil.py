@@ -257,13 +257,15 @@ def load_run(run: Path) -> tuple[dict[str, AdvantageHead], dict]:
 
 def evaluate_heads(
     sc: Scenario, out: Path, margins: list[float], first: int, n: int, more: list[Path] = (),
-    tag: str = "",
+    tag: str = "", pessimism: float = 0.0,
 ) -> Path:  # fmt: skip
     """A fitted run's heads (``out``/heads.pt, its result.json settings), joined by the heads of
     the runs ``more`` (other decisions, the same ``rule``), at every margin on evaluation
     episodes first..first+n-1, paired by episode with greedy (same seeds, streams; the tie-breaks
     are ``out``'s seed's). Writes and returns ``out``/eval_FIRST_N.json, with ``+<name>`` of
-    every run of ``more`` and ``_<tag>`` (say the scenario evaluated) before the suffix."""
+    every run of ``more`` and ``_<tag>`` (say the scenario evaluated) before the suffix;
+    ``pessimism`` > 0: every head acts on its members' lower bound (AdvantageHead.q_values),
+    ``_p<pessimism>`` in the name."""
     heads, res = load_run(out)
     rule = res.get("rule", True)
     source = dict.fromkeys(heads, str(out))
@@ -279,6 +281,8 @@ def evaluate_heads(
             raise SystemExit(f"rollout_distil: --with {run}: heads of {both} twice")
         heads.update(extra)
         source.update(dict.fromkeys(extra, str(run)))
+    for h in heads.values():
+        h.pessimism = pessimism
     print(f"heads: {sorted(heads)} (the rest follow greedy)", flush=True)
     sim = Simulator(sc, batch_size=1, seed=0)
     g = np.array(scores(sc, greedy(sim, res["seed"]), first, n))
@@ -293,7 +297,8 @@ def evaluate_heads(
               f"{int((v > g).sum())} of {n}", flush=True)  # fmt: skip
     rows["greedy_scores"] = g.tolist()
     rows["heads"] = source
-    tag = f"_{tag}" if tag else ""
+    rows["pessimism"] = pessimism
+    tag = (f"_{tag}" if tag else "") + (f"_p{pessimism:g}" if pessimism > 0 else "")
     path = out / f"eval_{first}_{n}{''.join(f'+{r.name}' for r in more)}{tag}.json"
     path.write_text(json.dumps(rows, indent=1))
     return path
@@ -418,6 +423,9 @@ def main() -> None:
     ap.add_argument("--with", dest="more", type=Path, nargs="+", default=[],
                     help="with --evaluate: add these fitted runs' heads (other decisions) to "
                     "--out's")  # fmt: skip
+    ap.add_argument("--pessimism", type=float, default=0.0, metavar="KAPPA",
+                    help="with --evaluate: heads of several --members act on mean - KAPPA * "
+                    "their standard deviation")  # fmt: skip
     ap.add_argument("--tag", default="",
                     help="with --evaluate: write eval_FIRST_N_TAG.json (another "
                     "scenario)")  # fmt: skip
@@ -435,6 +443,8 @@ def main() -> None:
         raise SystemExit("rollout_distil: --floor must be >= 0 (gains below -FLOOR are raised)")
     if args.episodes < 2 and not (args.episodes == 0 and args.pool):
         raise SystemExit("rollout_distil: --episodes >= 2 (or 0 with --pool: fit the pooled data)")
+    if not (np.isfinite(args.pessimism) and args.pessimism >= 0):
+        raise SystemExit(f"rollout_distil: --pessimism={args.pessimism}: must be >= 0")
     if any(m < 0 for m in args.margins):
         raise SystemExit("rollout_distil: --margins must be >= 0")
     args.learn = args.learn or list(args.plan)
@@ -449,10 +459,11 @@ def main() -> None:
     if args.evaluate is not None:
         if args.tag and not args.tag.replace("-", "").replace("_", "").isalnum():
             raise SystemExit(f"rollout_distil: --tag={args.tag!r}: letters, digits, - and _ only")
-        evaluate_heads(sc, out, args.margins, *args.evaluate, more=args.more, tag=args.tag)
+        evaluate_heads(sc, out, args.margins, *args.evaluate, more=args.more, tag=args.tag,
+                       pessimism=args.pessimism)  # fmt: skip
         return
-    if args.more or args.tag:
-        raise SystemExit("rollout_distil: --with and --tag need --evaluate")
+    if args.more or args.tag or args.pessimism:
+        raise SystemExit("rollout_distil: --with, --tag and --pessimism need --evaluate")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data_file = out / "data.npz"

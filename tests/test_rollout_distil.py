@@ -219,6 +219,11 @@ def test_an_ensemble_head_acts_on_its_members_mean_and_reloads_whole(tmp_path) -
     want = np.mean(outs, axis=0) * ens.scale
     np.testing.assert_allclose(ens.q_values(x, np.ones_like(m)), want, rtol=1e-5, atol=1e-4)
     assert not np.allclose(want, outs[0] * ens.scale, atol=1e-3)  # the mean is not member 0
+    ens.pessimism = 1.5  # acting on mean - 1.5 sd of the members (population sd)
+    low = (np.mean(outs, axis=0) - 1.5 * np.std(outs, axis=0)) * ens.scale
+    np.testing.assert_allclose(ens.q_values(x, np.ones_like(m)), low, rtol=1e-4, atol=1e-3)
+    assert (low < want - 1e-3).mean() > 0.9
+    ens.pessimism = 0.0
     torch.save({"lt": {**ens.state_dict(), "rule": False}}, tmp_path / "heads.pt")
     back = load_heads(tmp_path / "heads.pt")["lt"]
     assert back.members == 3
@@ -470,4 +475,22 @@ def test_distil_curve_reads_the_points_and_recomputes_the_band(tmp_path, monkeyp
     monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit9", "--out",
                                       str(out)])  # fmt: skip
     with pytest.raises(SystemExit, match="no result.json in .*fit9"):
+        mod.main()
+
+
+@pytest.mark.parametrize(
+    "opts, msg",
+    [
+        (["--members", "0"], "--members=0: must be >= 1"),
+        (["--se-weight", "0"], "--se-weight=0.0: must be > 0"),
+        (["--pessimism", "-1", "--evaluate", "0", "2"], "--pessimism=-1.0: must be >= 0"),
+        (["--pessimism", "1"], "--pessimism need --evaluate"),
+    ],
+)
+def test_bad_fit_and_acting_options_refused_with_the_option(opts, msg, monkeypatch) -> None:
+    import sys
+
+    mod = _script()
+    monkeypatch.setattr(sys, "argv", ["rollout_distil.py", *opts, "M=2", "N=4", "K=60", "T=4"])
+    with pytest.raises(SystemExit, match=msg):
         mod.main()

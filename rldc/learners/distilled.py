@@ -46,6 +46,7 @@ class AdvantageHead:
                      for k in range(members)]  # fmt: skip
         self.scale = 1.0  # targets are divided by it while fitting
         self.rule = rule  # whether the inputs end with the rule block (None: not recorded)
+        self.pessimism = 0.0  # acting: kappa of q_values' lower bound (not saved: not fitted)
 
     @staticmethod
     def _mlp(n_in: int, n_actions: int, hidden: int, seed: int) -> nn.Sequential:
@@ -148,15 +149,22 @@ class AdvantageHead:
                 raise ValueError("join: the heads differ in inputs, actions, scale or rule")
         out = cls.__new__(cls)
         out.nets = [net for h in heads for net in h.nets]
-        out.scale, out.rule = first.scale, first.rule
+        out.scale, out.rule, out.pessimism = first.scale, first.rule, first.pessimism
         return out
 
     def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False."""
+        """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False.
+        With ``pessimism`` = kappa > 0 (and several members): the members' mean minus kappa
+        times their standard deviation, a lower confidence bound (an action the members disagree
+        on must promise more)."""
         with torch.no_grad():
             x = torch.from_numpy(np.array(state, dtype=np.float32))
-            q = self._predict(x).numpy() * self.scale
-        return np.where(mask, q, -np.inf)
+            if self.pessimism > 0.0 and len(self.nets) > 1:
+                out = torch.stack([net(x) for net in self.nets])
+                q = (out.mean(0) - self.pessimism * out.std(0, correction=0)).numpy()
+            else:
+                q = self._predict(x).numpy()
+        return np.where(mask, q * self.scale, -np.inf)
 
     def act(self, state: np.ndarray, mask: np.ndarray, epsilon: float = 0.0) -> np.ndarray:
         """The argmax of the valid predicted gains (no exploration: the heads are fitted)."""
