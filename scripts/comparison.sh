@@ -207,6 +207,17 @@ if [[ $stage == all || $stage == distil ]]; then
     python scripts/rollout_distil.py --out runs/distil_paper_lt_mc2/s$s --evaluate 0 50 --margins 0 25
   done
   python scripts/distil_table.py runs/distil_paper_lt_mc2/s9? --wide 0 50 > docs/figures/distil_paper_lt_mc2.md
+  # session 11: the session-9 runs' data refitted as 5-member ensembles (the members fitted in two
+  # processes), at margin 0 and at the members' lower bounds (mean - kappa sd); the same fit is
+  # the session-9 command with --members 5 added
+  for s in 90 91 92 93 94; do
+    r=runs/distil_layouts_lt_mc4/s$s
+    python scripts/rollout_distil.py --seed $s --episodes 0 --pool $r --plan lt --members 5 --workers 2 \
+      --margins 0 25 50 100 --out $r/m5
+    python scripts/rollout_distil.py --out $r/m5 --evaluate 0 50 --margins 0
+    python scripts/rollout_distil.py --out $r/m5 --evaluate 0 50 --margins 0 --pessimism 1
+  done
+  python scripts/distil_table.py runs/distil_layouts_lt_mc4/s9?/m5 --wide 0 50 > docs/figures/distil_layouts_lt_mc4_m5.md
 fi
 if [[ $stage == all || $stage == tables ]]; then
   S=runs/sweeps

@@ -264,8 +264,8 @@ def evaluate_heads(
     episodes first..first+n-1, paired by episode with greedy (same seeds, streams; the tie-breaks
     are ``out``'s seed's). Writes and returns ``out``/eval_FIRST_N.json, with ``+<name>`` of
     every run of ``more`` and ``_<tag>`` (say the scenario evaluated) before the suffix;
-    ``pessimism`` > 0: every head acts on its members' lower bound (AdvantageHead.q_values),
-    ``_p<pessimism>`` in the name."""
+    ``pessimism`` != 0: every head acts on its members' mean - pessimism sd
+    (AdvantageHead.q_values), ``_p<pessimism>`` in the name."""
     heads, res = load_run(out)
     rule = res.get("rule", True)
     source = dict.fromkeys(heads, str(out))
@@ -298,7 +298,7 @@ def evaluate_heads(
     rows["greedy_scores"] = g.tolist()
     rows["heads"] = source
     rows["pessimism"] = pessimism
-    tag = (f"_{tag}" if tag else "") + (f"_p{pessimism:g}" if pessimism > 0 else "")
+    tag = (f"_{tag}" if tag else "") + (f"_p{pessimism:g}" if pessimism else "")
     path = out / f"eval_{first}_{n}{''.join(f'+{r.name}' for r in more)}{tag}.json"
     path.write_text(json.dumps(rows, indent=1))
     return path
@@ -425,7 +425,7 @@ def main() -> None:
                     "--out's")  # fmt: skip
     ap.add_argument("--pessimism", type=float, default=0.0, metavar="KAPPA",
                     help="with --evaluate: heads of several --members act on mean - KAPPA * "
-                    "their standard deviation")  # fmt: skip
+                    "their standard deviation (KAPPA < 0: mean + |KAPPA| sd)")  # fmt: skip
     ap.add_argument("--tag", default="",
                     help="with --evaluate: write eval_FIRST_N_TAG.json (another "
                     "scenario)")  # fmt: skip
@@ -443,8 +443,8 @@ def main() -> None:
         raise SystemExit("rollout_distil: --floor must be >= 0 (gains below -FLOOR are raised)")
     if args.episodes < 2 and not (args.episodes == 0 and args.pool):
         raise SystemExit("rollout_distil: --episodes >= 2 (or 0 with --pool: fit the pooled data)")
-    if not (np.isfinite(args.pessimism) and args.pessimism >= 0):
-        raise SystemExit(f"rollout_distil: --pessimism={args.pessimism}: must be >= 0")
+    if not np.isfinite(args.pessimism):
+        raise SystemExit(f"rollout_distil: --pessimism={args.pessimism}: must be finite")
     if any(m < 0 for m in args.margins):
         raise SystemExit("rollout_distil: --margins must be >= 0")
     args.learn = args.learn or list(args.plan)

@@ -483,7 +483,7 @@ def test_distil_curve_reads_the_points_and_recomputes_the_band(tmp_path, monkeyp
     [
         (["--members", "0"], "--members=0: must be >= 1"),
         (["--se-weight", "0"], "--se-weight=0.0: must be > 0"),
-        (["--pessimism", "-1", "--evaluate", "0", "2"], "--pessimism=-1.0: must be >= 0"),
+        (["--pessimism", "nan", "--evaluate", "0", "2"], "--pessimism=nan: must be finite"),
         (["--pessimism", "1"], "--pessimism need --evaluate"),
     ],
 )

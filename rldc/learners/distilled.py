@@ -154,12 +154,12 @@ class AdvantageHead:
 
     def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False.
-        With ``pessimism`` = kappa > 0 (and several members): the members' mean minus kappa
-        times their standard deviation, a lower confidence bound (an action the members disagree
-        on must promise more)."""
+        With ``pessimism`` = kappa != 0 (and several members): the members' mean minus kappa
+        times their standard deviation; kappa > 0 a lower confidence bound (an action the members
+        disagree on must promise more), kappa < 0 an upper one."""
         with torch.no_grad():
             x = torch.from_numpy(np.array(state, dtype=np.float32))
-            if self.pessimism > 0.0 and len(self.nets) > 1:
+            if self.pessimism != 0.0 and len(self.nets) > 1:
                 out = torch.stack([net(x) for net in self.nets])
                 q = (out.mean(0) - self.pessimism * out.std(0, correction=0)).numpy()
             else:
