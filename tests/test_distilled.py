@@ -23,12 +23,14 @@ ENV = ["M=2", "N=4", "K=60", "W=900.0", "T=10"]  # env=tiny with train.slots=10
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory) -> dict[str, Path]:
-    """Two fitted runs on the tiny scenario: LT + FT heads (with the rule block) and an LT head
-    without it; each evaluated by the script on evaluation episodes 0-1 at margins 0 and 1e12."""
+    """Three fitted runs on the tiny scenario: LT + FT heads (with the rule block), an LT head
+    without it, and an LT ensemble of 3 members; each evaluated by the script on evaluation
+    episodes 0-1 at margins 0 and 1e12."""
     mod = load_script("rollout_distil")
     root = tmp_path_factory.mktemp("distil")
     runs = {"ltft": (["--plan", "lt", "ft"], root / "ltft"),
-            "norule": (["--plan", "lt", "--no-rule"], root / "norule")}  # fmt: skip
+            "norule": (["--plan", "lt", "--no-rule"], root / "norule"),
+            "ens": (["--plan", "lt", "--members", "3"], root / "ens")}  # fmt: skip
     old = sys.argv
     try:
         for extra, out in runs.values():
@@ -48,12 +50,15 @@ def _script_scores(run: Path, margin: str) -> list[float]:
     return json.loads((run / "eval_0_2.json").read_text())[margin]["scores"]
 
 
-@pytest.mark.parametrize("run, learn", [("ltft", ("lt", "ft")), ("norule", ("lt",))])
+@pytest.mark.parametrize(
+    "run, learn", [("ltft", ("lt", "ft")), ("norule", ("lt",)), ("ens", ("lt",))]
+)
 def test_app_evaluation_equals_the_scripts(make_cfg, fitted, tmp_path, run, learn) -> None:
     """The app's evaluation of the heads (margin 0: their argmax) equals the script's; at an
     unreachable margin (learner.anchor) it is greedy's. The evaluation follows a training
     episode, so it also catches heads that change in training (update must learn nothing), and
-    the app's inputs missing the rule block (or adding it to a head fitted without)."""
+    the app's inputs missing the rule block (or adding it to a head fitted without), and an
+    ensemble read back as one of its members."""
     heads = fitted[run]
     over = [f"learner.heads={heads / 'heads.pt'}", *(f"algo.{d}=learn" for d in learn)]
     c = validate(make_cfg("algo=distilled", "learner=distilled", "train.episodes=1",
