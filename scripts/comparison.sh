@@ -208,14 +208,33 @@ if [[ $stage == all || $stage == distil ]]; then
   done
   python scripts/distil_table.py runs/distil_paper_lt_mc2/s9? --wide 0 50 > docs/figures/distil_paper_lt_mc2.md
   # session 11: the session-9 runs' data refitted as 5-member ensembles (the members fitted in two
-  # processes), at margin 0 and at the members' lower bounds (mean - kappa sd); the same fit is
-  # the session-9 command with --members 5 added
+  # processes; the same heads as the session-9 command with --members 5 added), evaluated at
+  # margin 0; on seeds 92 and 93 also acting on the members' bounds (mean - kappa sd); on seed 92
+  # ten members and label-noise weights (tau = 114 bit/J, the labels' median SE)
   for s in 90 91 92 93 94; do
     r=runs/distil_layouts_lt_mc4/s$s
+    python scripts/rollout_distil.py --out $r --evaluate 0 50 --margins 0
     python scripts/rollout_distil.py --seed $s --episodes 0 --pool $r --plan lt --members 5 --workers 2 \
       --margins 0 25 50 100 --out $r/m5
     python scripts/rollout_distil.py --out $r/m5 --evaluate 0 50 --margins 0
-    python scripts/rollout_distil.py --out $r/m5 --evaluate 0 50 --margins 0 --pessimism 1
+  done
+  for s in 92 93; do
+    for k in 1 0.5 -0.5 -1; do
+      python scripts/rollout_distil.py --out runs/distil_layouts_lt_mc4/s$s/m5 --evaluate 0 50 --margins 0 \
+        --pessimism=$k
+    done
+  done
+  r=runs/distil_layouts_lt_mc4/s92
+  for v in "m10:--members 10" "w114:--se-weight 114" "m5w114:--members 5 --se-weight 114"; do
+    python scripts/rollout_distil.py --seed 92 --episodes 0 --pool $r --plan lt ${v#*:} --workers 2 \
+      --margins 0 --eval-episodes 2 --out $r/${v%%:*}
+    python scripts/rollout_distil.py --out $r/${v%%:*} --evaluate 0 50 --margins 0
+  done
+  # the five collections pooled (35,000 layouts), one network and five members
+  for v in "m1:--members 1" "m5:--members 5"; do
+    python scripts/rollout_distil.py --seed 95 --episodes 0 --pool runs/distil_layouts_lt_mc4/s9? --plan lt \
+      ${v#*:} --workers 2 --margins 0 --eval-episodes 2 --out runs/distil_layouts_lt_mc4_pool5/${v%%:*}
+    python scripts/rollout_distil.py --out runs/distil_layouts_lt_mc4_pool5/${v%%:*} --evaluate 0 50 --margins 0
   done
   python scripts/distil_table.py runs/distil_layouts_lt_mc4/s9?/m5 --wide 0 50 > docs/figures/distil_layouts_lt_mc4_m5.md
 fi

@@ -46,7 +46,7 @@ class AdvantageHead:
                      for k in range(members)]  # fmt: skip
         self.scale = 1.0  # targets are divided by it while fitting
         self.rule = rule  # whether the inputs end with the rule block (None: not recorded)
-        self.pessimism = 0.0  # acting: kappa of q_values' lower bound (not saved: not fitted)
+        self.pessimism = 0.0  # acting: q_values reads mean - pessimism * sd (not saved: not fitted)
 
     @staticmethod
     def _mlp(n_in: int, n_actions: int, hidden: int, seed: int) -> nn.Sequential:
