@@ -230,6 +230,10 @@ if [[ $stage == all || $stage == distil ]]; then
       --margins 0 --eval-episodes 2 --out $r/${v%%:*}
     python scripts/rollout_distil.py --out $r/${v%%:*} --evaluate 0 50 --margins 0
   done
+  # the recipe with --members 5 as one command, on a fresh seed
+  python scripts/rollout_distil.py --seed 98 --episodes 7000 --label-slots 8 --mc 4 --plan lt --members 5 \
+    --workers 2 --margins 0 25 50 100 --out runs/distil_layouts_lt_mc4_m5/s98
+  python scripts/rollout_distil.py --out runs/distil_layouts_lt_mc4_m5/s98 --evaluate 0 50 --margins 0
   # the five collections pooled (35,000 layouts), one network and five members
   for v in "m1:--members 1" "m5:--members 5"; do
     python scripts/rollout_distil.py --seed 95 --episodes 0 --pool runs/distil_layouts_lt_mc4/s9? --plan lt \
