@@ -58,7 +58,7 @@ from rldc.algos.rollout import DECIDED, RolloutPlanner
 from rldc.analysis.stats import mean_ci
 from rldc.cli.evaluate import env_overrides
 from rldc.envs.features import EncoderCache, FeatureEncoder
-from rldc.learners.distilled import MEMBER_STRIDE, AdvantageHead, load_heads
+from rldc.learners.distilled import AdvantageHead, load_heads, member_seed
 from rldc.model.scenario import Scenario
 from rldc.run import seeds
 from rldc.run.experiment import evaluate
@@ -90,14 +90,19 @@ def collect(
     if len(blocks) == 1:
         parts = [_collect_episodes(*args[0])]
     else:
-        # spawn, not fork: a fork of a process with threads (torch's) can deadlock in the
-        # child. Spawned workers import this script by name, so its folder must be on the path.
-        here = str(Path(__file__).resolve().parent)
-        if here not in sys.path:
-            sys.path.insert(0, here)
-        with mp.get_context("spawn").Pool(len(blocks)) as pool:
+        with _spawn_pool(len(blocks)) as pool:
             parts = pool.starmap(_collect_episodes, args)
     return {d: {k: np.concatenate([p[d][k] for p in parts]) for k in COLS} for d in plan}
+
+
+def _spawn_pool(n: int) -> mp.pool.Pool:
+    """A pool of n spawned processes. Spawn, not fork: a fork of a process with threads
+    (torch's) can deadlock in the child. Spawned workers import this script by name, so its
+    folder must be on the path."""
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    return mp.get_context("spawn").Pool(n)
 
 
 def label_picks(seed: int, e: int, T: int, k: int) -> np.ndarray:
@@ -176,12 +181,9 @@ def fit_head(
     are fitted in that many processes and joined (the same head as one process fits). Returns
     the head and its (train, held-out) MSE."""
     if workers > 1 and members > 1:
-        here = str(Path(__file__).resolve().parent)  # spawned workers import this script
-        if here not in sys.path:
-            sys.path.insert(0, here)
-        jobs = [(x, g, m, hidden, seed + MEMBER_STRIDE * k, fit_seed + MEMBER_STRIDE * k, epochs,
-                 rule, 1, floor, weight) for k in range(members)]  # fmt: skip
-        with mp.get_context("spawn").Pool(min(workers, members)) as pool:
+        jobs = [(x, g, m, hidden, member_seed(seed, k), member_seed(fit_seed, k), epochs, rule, 1,
+                 floor, weight) for k in range(members)]  # fmt: skip
+        with _spawn_pool(min(workers, members)) as pool:
             parts = pool.starmap(fit_head, jobs)
         head = AdvantageHead.join([h for h, _ in parts])
         return head, head.mse(x, g, m, floor)

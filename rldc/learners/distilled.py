@@ -26,9 +26,15 @@ from rldc.algos.advantage import rule_block
 from rldc.envs.features import EncoderCache
 from rldc.learners.config import DistilledConfig, heads_file
 
-__all__ = ["AdvantageHead", "DistilledFactory", "load_heads"]
+__all__ = ["AdvantageHead", "DistilledFactory", "load_heads", "member_seed"]
 
-MEMBER_STRIDE = 7919  # member k's weights and shuffles: seed + k * MEMBER_STRIDE
+MEMBER_STRIDE = 7919
+
+
+def member_seed(seed: int, k: int) -> int:
+    """The seed of member k of an ensemble seeded ``seed`` (its weights, or its shuffles):
+    member 0 is the one-network head's."""
+    return seed + MEMBER_STRIDE * k
 
 
 class AdvantageHead:
@@ -42,7 +48,7 @@ class AdvantageHead:
     ) -> None:  # fmt: skip
         if members < 1:
             raise ValueError(f"members={members!r}: must be >= 1")
-        self.nets = [self._mlp(n_in, n_actions, hidden, seed + MEMBER_STRIDE * k)
+        self.nets = [self._mlp(n_in, n_actions, hidden, member_seed(seed, k))
                      for k in range(members)]  # fmt: skip
         self.scale = 1.0  # targets are divided by it while fitting
         self.rule = rule  # whether the inputs end with the rule block (None: not recorded)
@@ -98,21 +104,22 @@ class AdvantageHead:
         self.scale = float(np.sqrt((g**2 * valid).sum() / max(valid.sum(), 1.0))) or 1.0
         if weight is not None and (weight.shape != g.shape or not (weight >= 0).all()):
             raise ValueError(f"weight: must be >= 0 of shape {g.shape} (got {weight.shape})")
-        X, Y, V = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
-        Wt = V if weight is None else V * torch.as_tensor(weight, dtype=torch.float32)
+        if weight is not None:
+            valid = valid * weight.astype(np.float32)
+        X, Y, W = (torch.as_tensor(a) for a in (x, g / self.scale, valid))
         cut = len(X) - int(held_out * len(X))
 
-        def loss(i: torch.Tensor, f=self._predict, w: torch.Tensor = V) -> torch.Tensor:
-            err = (f(X[i]) - Y[i]) ** 2 * w[i]
-            return err.sum() / w[i].sum().clamp(min=1.0)
+        def loss(i: torch.Tensor, net: nn.Module) -> torch.Tensor:
+            err = (net(X[i]) - Y[i]) ** 2 * W[i]
+            return err.sum() / W[i].sum().clamp(min=1.0)
 
         for k, net in enumerate(self.nets):  # each member: its own weights and shuffles
-            gen = torch.Generator().manual_seed(seed + MEMBER_STRIDE * k)
+            gen = torch.Generator().manual_seed(member_seed(seed, k))
             opt = torch.optim.Adam(net.parameters(), lr=1e-3)
             for _ in range(epochs):
                 for i in torch.randperm(cut, generator=gen).split(256):
                     opt.zero_grad()
-                    loss(i, net, Wt).backward()
+                    loss(i, net).backward()
                     opt.step()
         return self.mse(x, g, m, held_out=held_out)
 
@@ -136,8 +143,8 @@ class AdvantageHead:
     @classmethod
     def join(cls, heads: list[AdvantageHead]) -> AdvantageHead:
         """One head whose members are the networks of ``heads`` (in order), fitted apart on the
-        same targets: one-network heads of seeds s + k * MEMBER_STRIDE, each fitted with fit
-        seed f + k * MEMBER_STRIDE, join to exactly the ``len(heads)``-member head of seeds
+        same targets: one-network heads of seeds ``member_seed(s, k)``, each fitted with fit
+        seed ``member_seed(f, k)``, join to exactly the ``len(heads)``-member head of seeds
         (s, f) (what lets a script fit the members in parallel)."""
         if not heads:
             raise ValueError("join: no heads")
