@@ -12,6 +12,7 @@ from dataclasses import fields
 from rldc.model.scenario import Scenario
 from rldc.run.checkpoint import CheckpointError
 from rldc.run.config import ConfigError, suggest_key
+from rldc.run.stats import interval_text
 
 DESCRIPTION = """Greedy evaluation (epsilon = 0, no learning) of the policy saved in a run
 directory. Evaluation episode i uses the environment seed SeedSequence([2**31 - 1, i]), the same
@@ -122,11 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, ConfigError) as err:
         print(f"rldc-eval: {err}", file=sys.stderr)
         return 2
-    print(
-        f"eval E^effi {res['eval_ee_mean']:.2f} +- {res['eval_ee_ci95']:.2f} bit/J over "
-        f"{res['eval_episodes']} episodes (checkpoint at episode {res['checkpoint_episode']})"
-        f" -> {res['path']}"
-    )
+    ee = interval_text(res["eval_ee_mean"], res["eval_ee_ci95"], res["eval_episodes"])
+    print(f"eval E^effi {ee} (checkpoint at episode {res['checkpoint_episode']}) -> {res['path']}")
     return 0
 
 

@@ -79,3 +79,13 @@ def ci95(values: Sequence[float]) -> float:
     """:func:`mean_ci`'s half-width; 0.0 for fewer than 2 values (JSON holds no NaN)."""
     half = mean_ci(values).ci95
     return float(half) if math.isfinite(half) else 0.0
+
+
+def interval_text(
+    mean: float, half: float, n: int, *, unit: str = "bit/J", over: str = "episodes"
+) -> str:
+    """A mean and its 95% half-width for printing: ``"941.20 +- 12.30 bit/J over 5 episodes"``;
+    one value has no interval: ``"941.20 bit/J, no interval (1 episode)"``."""
+    if n < 2:
+        return f"{mean:.2f} {unit}, no interval ({n} {over.removesuffix('s')})"
+    return f"{mean:.2f} +- {half:.2f} {unit} over {n} {over}"

@@ -41,6 +41,34 @@ METRICS_CSV = "metrics.csv"
 METRICS_HEADER = ("step", "tag", "value", "wall_time")
 
 
+def _umask() -> int:
+    """The process umask, read without changing it where /proc allows (no window in which
+    another thread's files would be created with a cleared mask)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _mkstemp(directory: Path, prefix: str) -> tuple[int, str]:
+    """``tempfile.mkstemp`` with the mode an ordinary ``open`` gives (0666 less the umask, 0644
+    by default): mkstemp creates its files 0600, and they are renamed into place as run files."""
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=prefix, suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    except BaseException:
+        os.close(fd)
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return fd, tmp
+
+
 # --------------------------------------------------------------------------------------------
 # scalar helpers
 
@@ -212,7 +240,7 @@ class RunLogger:
 
     # ---- internals
     def _rewrite_csv(self, rows: list[tuple[int, str, float, float]]) -> None:
-        fd, tmp = tempfile.mkstemp(dir=self.out_dir, prefix=f".{METRICS_CSV}.", suffix=".tmp")
+        fd, tmp = _mkstemp(self.out_dir, f".{METRICS_CSV}.")
         try:
             with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
                 writer = csv.writer(f, lineterminator="\n")
@@ -394,7 +422,7 @@ def write_json_atomic(path: str | Path, data: Mapping[str, Any], *, indent: int 
     path = Path(path)
     text = json.dumps(_jsonable(data, ""), allow_nan=False, indent=indent) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = _mkstemp(path.parent, f".{path.name}.")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
