@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc.run.config import ConfigError, validate
-from rldc.run.experiment import build, evaluate_run, scenario_from_cfg, train
+from rldc.run.config import ConfigError, scenario_from_cfg, validate
+from rldc.run.experiment import build, evaluate_run, train
 from rldc.run.metrics import RoleMeans
 from rldc.run.writers import read_metrics_csv
 

@@ -17,6 +17,8 @@ import pytest
 from rldc.analysis.stats import mean_ci
 from rldc.model.scenario import Scenario
 from rldc.run import experiment as X
+from rldc.run import loop as XL
+from rldc.run import rundir as XD
 from rldc.run.checkpoint import load_checkpoint
 from rldc.run.config import Config, ConfigError, TrainConfig, complete, safe_name
 from rldc.run.experiment import Interrupted, RunError, ci95, evaluate_run, train
@@ -103,7 +105,7 @@ def test_safe_names(text: str, name: str) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig) -> None:
     full = train(_with(TINY, episodes=4), tmp_path / "full")
-    real = X.run_episode
+    real = XL.run_episode
     calls = {"n": 0}
 
     def episode(*args, **kwargs):
@@ -114,7 +116,7 @@ def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig
                 os.kill(os.getpid(), sig)  # arrives mid-run, like Ctrl-C or Slurm's SIGTERM
         return res
 
-    monkeypatch.setattr(X, "run_episode", episode)
+    monkeypatch.setattr(XL, "run_episode", episode)
     cut = tmp_path / "cut"
     handlers = (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM))
     with pytest.raises(Interrupted) as info:
@@ -122,7 +124,7 @@ def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig
     assert info.value.exit_code == 128 + sig and info.value.episode == 2
     assert load_checkpoint(cut / "checkpoint.pt")[1]["state"]["episode"] == 2
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
-    monkeypatch.setattr(X, "run_episode", real)
+    monkeypatch.setattr(XL, "run_episode", real)
     resumed = train(_with(TINY, episodes=4, checkpoint_every=0, resume=str(cut)), cut)
     for key in ("eval_ee", "eval_history", "train_slots", "table_sizes"):
         assert resumed[key] == full[key], key
@@ -150,7 +152,7 @@ def test_full_disk_keeps_the_last_checkpoint(tmp_path: Path, monkeypatch) -> Non
 
 
 def test_read_only_directory_is_one_line(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(X.os, "access", lambda path, mode: False)  # root ignores chmod
+    monkeypatch.setattr(XD.os, "access", lambda path, mode: False)  # root ignores chmod
     with pytest.raises(RunError, match=r"cannot write to .*read-only"):
         train(TINY, tmp_path / "ro" / "run")
     assert not (tmp_path / "ro").exists()

@@ -96,6 +96,11 @@ class LearnerConfig:
         (DQN heads); ``device`` is where networks live."""
         raise NotImplementedError(f"{type(self).__name__} builds no learner")
 
+    def make_trainer(self, c: dict[str, Any], device: str) -> Any:
+        """A loop learner's :class:`rldc.learners.base.Trainer` for the validated run config
+        ``c``; None (the default): a slot learner, trained by the run system's episode loop."""
+        return None
+
 
 @dataclass
 class TabularConfig(LearnerConfig):
