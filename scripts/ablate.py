@@ -3,7 +3,7 @@
     python scripts/ablate.py --run [--preset ablation_quick] [OVERRIDE ...]  # run, summarise
     python scripts/ablate.py runs/sweeps/ablation                             # summarise only
 
-The sweep (rldc/conf/experiment/ablation.yaml) replaces each learned decision in turn by a fixed
+The sweep (conf/experiment/ablation.yaml) replaces each learned decision in turn by a fixed
 rule
 (er=threshold, ap=popularity, lt=random, dc=stay, ft=random, td=always, td=never) next to the
 full RLDC, over training seeds. The summary is the change in efficiency vs the full RLDC, paired

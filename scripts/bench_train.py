@@ -18,7 +18,7 @@ Targets on the 2-core dev machine: tabular >= 2000 slots/s (paper), DQN >= 1000 
 (paper), >= 100 (large).
 
 The ratio column is against the bare simulator at the same scale and B, measured in this run.
-Learner settings are the config defaults (rldc/conf/learner/*.yaml): DQN hidden (256, 256), batch
+Learner settings are the config defaults (conf/learner/*.yaml): DQN hidden (256, 256), batch
 256, replay ratio 4 (gradient samples per stored transition, per head), warmup 1000, epsilon 0.1
 here.
 

@@ -22,7 +22,7 @@ from rldc.run.experiment import ci95, run_episode
 from rldc.run.seeds import eval_seed
 from rldc.sim.simulator import Simulator
 
-CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf" / "algo"
+CONF = Path(__file__).resolve().parent.parent / "conf" / "algo"
 
 
 def algo_sources(name: str) -> dict[str, str]:

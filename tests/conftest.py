@@ -33,7 +33,7 @@ settings.register_profile(
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "rldc" / "conf")
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 REPO = Path(__file__).resolve().parent.parent
 
 

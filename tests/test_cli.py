@@ -150,7 +150,8 @@ def test_wheel_ships_the_configs(tmp_path: Path) -> None:
     """The built wheel holds every config file (CI also installs it and trains from /tmp)."""
     pytest.importorskip("setuptools")
     src = tmp_path / "src"  # build from a copy: an in-tree build leaves build/ and *.egg-info
-    shutil.copytree(REPO / "rldc", src / "rldc", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("rldc", "conf"):
+        shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(REPO / name, src / name)
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
@@ -161,6 +162,7 @@ def test_wheel_ships_the_configs(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     (wheel,) = tmp_path.glob("rldc-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    wanted = {str(p.relative_to(REPO)) for p in (REPO / "rldc" / "conf").rglob("*.yaml")}
-    wanted |= {"rldc/py.typed"}
+    conf = REPO / "conf"  # shipped as the package rldc.conf
+    wanted = {f"rldc/conf/{p.relative_to(conf)}" for p in conf.rglob("*.yaml")}
+    wanted |= {"rldc/py.typed", "rldc/conf/__init__.py"}
     assert wanted and wanted <= names, sorted(wanted - names)

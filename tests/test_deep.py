@@ -21,7 +21,7 @@ from rldc.run.experiment import make_learner_factory
 from rldc.run.seeds import decision_seed
 from rldc.sim.simulator import Simulator
 
-CONF = Path(__file__).resolve().parent.parent / "rldc" / "conf"
+CONF = Path(__file__).resolve().parent.parent / "conf"
 SMALL = {
     "hidden": [32, 32],
     "warmup": 32,

@@ -34,7 +34,7 @@ ROOT = Path(rldc.__file__).absolute().parent.parent  # the tree under test (also
 SCRIPTS = ROOT / "scripts"
 PY = sys.executable
 
-# The documented sweeps of every preset (rldc/conf/experiment/*.yaml, docs/experiments.md).
+# The documented sweeps of every preset (conf/experiment/*.yaml, docs/experiments.md).
 FIG2_K = "1900,1600,1300,1000,700,400,100"
 ALGOS = "rldc,fixed_swarm,no_swarm"
 EXPECTED = {
@@ -111,13 +111,13 @@ def _norm(v) -> str:
 
 
 def _budget_applies() -> None:
-    """The presets' own values must win over rldc/conf/config.yaml's (the defaults-list order)."""
+    """The presets' own values must win over conf/config.yaml's (the defaults-list order)."""
     cfg = _compose(["experiment=fig2_ci"])
     if cfg.train.episodes != 2 or cfg.name != "fig2_ci":
         pytest.fail(
-            "experiment presets do not override rldc/conf/config.yaml (train.episodes="
+            "experiment presets do not override conf/config.yaml (train.episodes="
             f"{cfg.train.episodes}, name={cfg.name}): list `_self_` before "
-            "`optional experiment: null` in rldc/conf/config.yaml's defaults"
+            "`optional experiment: null` in conf/config.yaml's defaults"
         )
 
 

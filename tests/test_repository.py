@@ -136,3 +136,18 @@ def test_every_script_imports_and_prints_its_help(script: str) -> None:
     r = subprocess.run([sys.executable, str(REPO / "scripts" / script), "--help"], cwd=REPO,
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_the_build_lists_every_package_and_ships_conf_as_rldc_conf() -> None:
+    """pyproject.toml lists the packages by hand (discovery does not follow the package-dir
+    mapping of conf/ to rldc.conf): a new package under rldc/ missing there would be left out of
+    the wheel."""
+    tool = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    on_disk = {
+        ".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "rldc").rglob("__init__.py")
+    }
+    assert set(tool["packages"]) == on_disk | {"rldc.conf"}, set(tool["packages"]) ^ on_disk
+    assert (
+        tool["package-dir"] == {"rldc.conf": "conf"} and (REPO / "conf" / "__init__.py").is_file()
+    )
+    assert not (REPO / "rldc" / "conf").exists()  # it would shadow the mapping in a clone

@@ -15,6 +15,7 @@ import shutil
 import sys
 import time
 import traceback
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -24,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from rldc.run.config import ConfigError, register_configs, safe_name, unknown_key_message
 
-CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+CONFIG_DIR = str(files("rldc.conf"))  # conf/ in a clone, rldc/conf/ in the wheel
 JOB_NAME = "train"  # Hydra's job name (the log file is <run dir>/train.log)
 FAILED = "failed.txt"  # one line in a sweep job directory whose job failed
 log = logging.getLogger("rldc")
