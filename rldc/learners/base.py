@@ -13,6 +13,11 @@ Two kinds of learner plug into ``rldc-train``:
   logger, the common evaluation episodes, the progress bar, the stop flag) arrives as a
   :class:`RunContext`, so a learner never imports :mod:`rldc.run`.
 
+Every learner kind has a settings dataclass derived from :class:`LearnerConfig` (at once its
+Hydra schema under ``learner``, the settings it reads, and its builder); every setting is
+range-checked once, when the dataclass is built: a bad value raises one ``ValueError``
+``<key>=<value>: must be <allowed>`` (the run config prefixes ``learner.``).
+
 Both kinds are evaluated the same way: their :class:`Policy` (a Coordinator, or any object with
 ``act``/``reset``/``on``) plays the common evaluation episodes (B = 1, the evaluation seeds, every
 generator re-seeded per episode).
@@ -20,14 +25,16 @@ generator re-seeded per episode).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Policy", "RunContext", "Trainer"]
+__all__ = ["LearnerConfig", "Policy", "RunContext", "SeedOf", "Trainer"]
 
 
 class Policy(Protocol):
@@ -116,3 +123,81 @@ class Trainer(Protocol):
         """summary.json's keys: at least ``eval_ee`` (the last evaluation's per-episode values),
         ``eval_history``, ``train_slots``; anything the learner adds (its budgets)."""
         ...
+
+
+# ----------------------------------------------------------------------------- settings
+SeedOf = Callable[[str], int]  # decision name -> seed of its learner
+
+
+def _bad(key: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"{key}={value!r}: must be {allowed}")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+def _int_at_least(key: str, v: Any, lo: int) -> None:
+    if not _is_int(v) or v < lo:
+        _bad(key, v, f"an integer >= {lo}")
+
+
+def _real(key: str, v: Any, ok: Callable[[float], bool], allowed: str, inf: bool = False) -> None:
+    if not _is_real(v) or math.isnan(v) or (math.isinf(v) and not inf) or not ok(v):
+        _bad(key, v, allowed)
+
+
+def _one_of(key: str, v: Any, allowed: tuple[str, ...]) -> None:
+    if v not in allowed:
+        _bad(key, v, " or ".join(allowed))
+
+
+def _bool(key: str, v: Any) -> None:
+    if not isinstance(v, bool):
+        _bad(key, v, "true or false")
+
+
+@dataclass
+class LearnerConfig:
+    """Settings shared by every learner kind (the exploration schedule is the training loop's)."""
+
+    kind: str = ""
+    sigma: float = 0.9  # discount factor (eq. 23)
+    epsilon: float = 0.1  # final / constant exploration rate
+    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
+    epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
+    guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
+    anchor: float = 0.0  # residual acting: keep the rule's action unless a Q beats it by > this
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting, its value and the allowed range."""
+        own = next(f.default for f in fields(self) if f.name == "kind")
+        if own and self.kind != own:
+            _bad("kind", self.kind, f"{own!r} for {type(self).__name__}")
+        _real("sigma", self.sigma, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+        for key in ("epsilon", "epsilon_start"):
+            _real(key, getattr(self, key), lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+        _real("guide", self.guide, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
+        _real("anchor", self.anchor, lambda v: v >= 0.0,
+              ">= 0 (a margin in the learner's Q units; 0: off)")  # fmt: skip
+        _real("epsilon_decay", self.epsilon_decay, lambda v: 0.0 <= v <= 1.0,
+              "a fraction of the budget in [0, 1]")  # fmt: skip
+
+    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
+        """The learner factory: ``factory(decision, sim)`` builds one decision's learner and
+        ``factory.state_fn(obs, sim, role)`` gives the states it reads. ``rng`` is the learners'
+        shared generator (tabular tie-breaking); ``seed_of(name)`` seeds one decision's learner
+        (DQN heads); ``device`` is where networks live."""
+        raise NotImplementedError(f"{type(self).__name__} builds no learner")
+
+    def make_trainer(self, c: dict[str, Any], device: str) -> Any:
+        """A loop learner's :class:`rldc.learners.base.Trainer` for the validated run config
+        ``c``; None (the default): a slot learner, trained by the run system's episode loop."""
+        return None

@@ -1,21 +1,33 @@
-"""The learners' settings: one dataclass per learner kind, which is at once the Hydra schema of the
-``learner`` config group (``rldc/run/config.py`` registers these very classes), the settings the
-learner reads, and the builder of its learner factory (:meth:`LearnerConfig.make`).
+"""The learner registry (:data:`LEARNERS`: learner.kind -> its settings dataclass) and the
+settings of the slot learners (tabular, dqn, distilled).
 
-Every setting is range-checked once, here, when the dataclass is built: a bad value raises one
-``ValueError`` ``<key>=<value>: must be <allowed>`` (the run config prefixes ``learner.``). This
-module imports neither torch nor the simulator; :meth:`make` imports its learner lazily.
+A settings dataclass (:class:`rldc.learners.base.LearnerConfig`) is at once the Hydra schema of
+the ``learner`` config group (``rldc/run/config.py`` registers these very classes), the settings
+the learner reads, and the builder of its learner (:meth:`LearnerConfig.make` for a slot learner,
+:meth:`LearnerConfig.make_trainer` for a loop learner). A loop learner keeps its settings in its
+own file and is named in :data:`OWN_FILE`. This module imports neither torch nor the simulator;
+``make`` imports its learner lazily.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rldc.learners.base import (
+    LearnerConfig,
+    SeedOf,
+    _bad,
+    _bool,
+    _int_at_least,
+    _is_int,
+    _one_of,
+    _real,
+)
 
 __all__ = [
     "DQNConfig", "DistilledConfig", "LEARNERS", "LearnerConfig", "TabularConfig", "learner_config",
@@ -25,81 +37,6 @@ Q_OVER = ("independent", "joint")
 TABULAR_STATES = ("printed", "local")  # rldc.algos.states.STATE_FNS
 STORAGES = ("memory", "memmap")
 REWARD_NORMS = ("rms", "none")
-SeedOf = Callable[[str], int]  # decision name -> seed of its learner
-
-
-def _bad(key: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"{key}={value!r}: must be {allowed}")
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int | np.integer) and not isinstance(v, bool)
-
-
-def _is_real(v: Any) -> bool:
-    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
-
-
-def _int_at_least(key: str, v: Any, lo: int) -> None:
-    if not _is_int(v) or v < lo:
-        _bad(key, v, f"an integer >= {lo}")
-
-
-def _real(key: str, v: Any, ok: Callable[[float], bool], allowed: str, inf: bool = False) -> None:
-    if not _is_real(v) or math.isnan(v) or (math.isinf(v) and not inf) or not ok(v):
-        _bad(key, v, allowed)
-
-
-def _one_of(key: str, v: Any, allowed: tuple[str, ...]) -> None:
-    if v not in allowed:
-        _bad(key, v, " or ".join(allowed))
-
-
-def _bool(key: str, v: Any) -> None:
-    if not isinstance(v, bool):
-        _bad(key, v, "true or false")
-
-
-@dataclass
-class LearnerConfig:
-    """Settings shared by every learner kind (the exploration schedule is the training loop's)."""
-
-    kind: str = ""
-    sigma: float = 0.9  # discount factor (eq. 23)
-    epsilon: float = 0.1  # final / constant exploration rate
-    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
-    epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
-    guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
-    anchor: float = 0.0  # residual acting: keep the rule's action unless a Q beats it by > this
-
-    def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad setting, its value and the allowed range."""
-        own = next((k for k, cls in LEARNERS.items() if type(self) is cls), None)
-        if own is not None and self.kind != own:
-            _bad("kind", self.kind, f"{own!r} for {type(self).__name__}")
-        _real("sigma", self.sigma, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
-        for key in ("epsilon", "epsilon_start"):
-            _real(key, getattr(self, key), lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
-        _real("guide", self.guide, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
-        _real("anchor", self.anchor, lambda v: v >= 0.0,
-              ">= 0 (a margin in the learner's Q units; 0: off)")  # fmt: skip
-        _real("epsilon_decay", self.epsilon_decay, lambda v: 0.0 <= v <= 1.0,
-              "a fraction of the budget in [0, 1]")  # fmt: skip
-
-    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
-        """The learner factory: ``factory(decision, sim)`` builds one decision's learner and
-        ``factory.state_fn(obs, sim, role)`` gives the states it reads. ``rng`` is the learners'
-        shared generator (tabular tie-breaking); ``seed_of(name)`` seeds one decision's learner
-        (DQN heads); ``device`` is where networks live."""
-        raise NotImplementedError(f"{type(self).__name__} builds no learner")
-
-    def make_trainer(self, c: dict[str, Any], device: str) -> Any:
-        """A loop learner's :class:`rldc.learners.base.Trainer` for the validated run config
-        ``c``; None (the default): a slot learner, trained by the run system's episode loop."""
-        return None
 
 
 @dataclass
@@ -214,10 +151,42 @@ class DistilledConfig(LearnerConfig):
         return DistilledFactory(self)
 
 
+#: Learner kinds whose settings live in their learner's own file (``module:Class``), imported on
+#: first use of :data:`LEARNERS`, so that importing this module stays free of torch.
+OWN_FILE: dict[str, str] = {}
+
+
+class _Registry(Mapping):
+    """learner.kind -> its settings dataclass (and Hydra schema): the three slot learners here,
+    the kinds of :data:`OWN_FILE` imported when first asked for."""
+
+    def __init__(self, here: dict[str, type[LearnerConfig]]) -> None:
+        self._kinds, self._loaded = dict(here), False
+
+    def _load(self) -> dict[str, type[LearnerConfig]]:
+        if not self._loaded:
+            import importlib
+
+            for kind, where in OWN_FILE.items():
+                module, name = where.split(":")
+                self._kinds[kind] = getattr(importlib.import_module(module), name)
+            self._loaded = True
+        return self._kinds
+
+    def __getitem__(self, kind: str) -> type[LearnerConfig]:
+        return self._load()[kind]
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter(self._load())
+
+    def __len__(self) -> int:
+        return len(self._load())
+
+
 #: learner.kind -> its settings (and Hydra schema).
-LEARNERS: dict[str, type[LearnerConfig]] = {
-    "tabular": TabularConfig, "dqn": DQNConfig, "distilled": DistilledConfig,
-}  # fmt: skip
+LEARNERS: Mapping[str, type[LearnerConfig]] = _Registry(
+    {"tabular": TabularConfig, "dqn": DQNConfig, "distilled": DistilledConfig}
+)
 
 
 def learner_config(settings: Mapping[str, Any] | LearnerConfig) -> LearnerConfig:
