@@ -123,17 +123,19 @@ def test_every_function_docs_model_equations_table_names_exists() -> None:
     assert named >= 30
 
 
-_SCRIPTS = sorted(p.name for p in (REPO / "scripts").glob("*.py"))
+_SCRIPTS = sorted(
+    str(p.relative_to(REPO)) for d in ("scripts", "benchmarks") for p in (REPO / d).glob("*.py")
+)
 
 
 @pytest.mark.parametrize("script", _SCRIPTS)
 def test_every_script_imports_and_prints_its_help(script: str) -> None:
-    """A module moved or renamed breaks the scripts that import it (none of them is imported by
-    the package): each must at least start."""
+    """A module moved or renamed breaks the scripts and benchmarks that import it (none of them
+    is imported by the package): each must at least start."""
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, str(REPO / "scripts" / script), "--help"], cwd=REPO,
+    r = subprocess.run([sys.executable, str(REPO / script), "--help"], cwd=REPO,
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
 

@@ -1,7 +1,7 @@
 """torchrl ``DQNLoss`` as a reference for ``DQNHead``'s hand-written masked double-DQN loss.
 
 A test oracle (moved out of ``rldc/learners/dqn.py``): ``tests/test_dqn.py`` and
-``scripts/bench_dqn.py`` compare the head's loss with it.
+``benchmarks/bench_dqn.py`` compare the head's loss with it.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def torchrl_reference_loss(head: DQNHead) -> Any:
     ``huber_delta == 1`` (torchrl only offers ``smooth_l1``) and ``double=True``. The mask enters
     through ``QValueActor(action_mask_key=...)``; a next state without any valid action is marked
     terminated. Only one-slot transitions (discount gamma or 0) are expressible. Used by
-    ``scripts/bench_dqn.py`` and the tests, not by the head.
+    ``benchmarks/bench_dqn.py`` and the tests, not by the head.
     """
     from tensordict.nn import TensorDictModule
     from torchrl.modules import QValueActor

@@ -7,7 +7,7 @@ delegation time, the tasks computed by followers and leaders, every energy term 
 
 It is written from ``shared/design/model-spec.md`` with scalar ``math`` and no numpy
 vectorisation, so that it shares no code (and no bug) with ``rldc/sim/simulator.py`` or
-``rldc/model/physics.py``; tests and ``scripts/bench_env.py`` compare the two.
+``rldc/model/physics.py``; tests and ``benchmarks/bench_env.py`` compare the two.
 """
 
 from __future__ import annotations

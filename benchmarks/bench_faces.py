@@ -14,7 +14,7 @@ timer; column ``random loop`` times a whole random rollout step (sampling includ
 Gumbel-max on the flat masks for ``sim``, ``env.rollout`` for the TorchRL faces, ``random_actions``
 for ``pz-raw``). Ratios are against ``sim`` (per transition). Resets are never timed.
 
-Usage: python scripts/bench_faces.py [--rounds 5] [--threads 1] [--K 500] [--T 100]
+Usage: python benchmarks/bench_faces.py [--rounds 5] [--threads 1] [--K 500] [--T 100]
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ Learner settings are the config defaults (conf/learner/*.yaml): DQN hidden (256,
 256, replay ratio 4 (gradient samples per stored transition, per head), warmup 1000, epsilon 0.1
 here.
 
-Usage: python scripts/bench_train.py [--batch 16,32] [--tab-batch 1,16] [--threads 1]
+Usage: python benchmarks/bench_train.py [--batch 16,32] [--tab-batch 1,16] [--threads 1]
        [--scales paper,large,xlarge] [--slots 60] [--warm 40] [--buffer 100000] [--device cpu]
 """
 

@@ -11,8 +11,8 @@ Configurations: ``paper`` (default ``Scenario()``: M=3, N=9, K=500) at B=1 and B
 ``large`` (M=30, N=270, K=50,000, W=25 km, l/q=4) at B=1.
 
 Usage:
-  python scripts/profile_step.py [--rounds 7] [--slots 100] [--baseline PATH]
-  python scripts/profile_step.py --lines paper1   # line_profiler output of step and its helpers
+  python benchmarks/profile_step.py [--rounds 7] [--slots 100] [--baseline PATH]
+  python benchmarks/profile_step.py --lines paper1   # line_profiler output of step and its helpers
 """
 
 from __future__ import annotations

@@ -8,9 +8,9 @@ record (rtol 1e-9). The reference does strictly less work than ``step`` (no move
 demand draw), so the ratio understates the core's advantage.
 
 Usage:
-  python scripts/bench_env.py                 # full tables (about 30 s on 2 cores)
-  python scripts/bench_env.py --quick         # fewer slots
-  python scripts/bench_env.py --write docs/performance.md --profile
+  python benchmarks/bench_env.py                 # full tables (about 30 s on 2 cores)
+  python benchmarks/bench_env.py --quick         # fewer slots
+  python benchmarks/bench_env.py --write docs/performance.md --profile
 --profile adds the hottest lines of ``Simulator.step`` at paper scale, B = 1 and B = 64 (with
 line_profiler, when it is installed). The exit status is 1 when a target is missed.
 """
@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         prof_md = "".join(profile_step(paper, B, 400 if q else 2000 // B + 100) for B in (1, 64))
         print(prof_md)
     if args.write:
-        cmd = "python scripts/bench_env.py" + (" --quick" if q else "")
+        cmd = "python benchmarks/bench_env.py" + (" --quick" if q else "")
         cmd += f" --write {args.write}" + (" --profile" if args.profile else "")
         args.write.write_text(
             render_doc(cmd, machine(), main_rows, k_rows, n_rows, verdict_md, prof_md),

@@ -8,8 +8,8 @@ slot record, and times ``Simulator.step`` (B = 1 and B = 16 at paper scale) and 
 (``bench_train``-style: shared tables, B = 16). Exit status 1 when a record differs.
 
 Usage:
-  python scripts/bench_revisions.py --against HEAD~1           # records + speed (about 2 min)
-  python scripts/bench_revisions.py --against 1de8b82 --rounds 5
+  python benchmarks/bench_revisions.py --against HEAD~1           # records + speed (about 2 min)
+  python benchmarks/bench_revisions.py --against 1de8b82 --rounds 5
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Benchmark: the batched rollout planner against per-candidate simulator copies, same slots.
 
-    python scripts/bench_rollout.py [--slots 3] [--horizon 8] [--mc 4] [k=v ...]
+    python benchmarks/bench_rollout.py [--slots 3] [--horizon 8] [--mc 4] [k=v ...]
 
 The reference scores every candidate of ``RolloutPlanner`` (the base joint action and every
 one-agent change of LT, DC, FT, TD) by deep copies of the batch-1 simulator, one per candidate

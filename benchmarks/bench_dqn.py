@@ -9,7 +9,7 @@ Prints one table (ms per operation, median over interleaved rounds, same process
   hand-written ring buffer (plus ``LazyMemmapStorage`` for reference);
 * head cycle    -- ``DQNHead.store`` + ``DQNHead.update`` with ``replay="torchrl"`` vs ``"ring"``.
 
-Usage: python scripts/bench_dqn.py [--device cuda] [--threads 2] [--rounds 7]
+Usage: python benchmarks/bench_dqn.py [--device cuda] [--threads 2] [--rounds 7]
 """
 
 from __future__ import annotations
