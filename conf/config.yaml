@@ -7,6 +7,7 @@ defaults:
   - rewards: paper
   - _self_
   - optional experiment: null  # after _self_: a preset's budget and name win over these
+  - override hydra/help: rldc  # rldc-train --help (conf/hydra/help/rldc.yaml)
 
 seed: 0
 device: auto

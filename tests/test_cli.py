@@ -116,6 +116,10 @@ def test_sweep_validates_first_isolates_failures_and_reruns(tmp_path: Path) -> N
     assert "corrupt" in r.stderr
     (job2,) = [p for p in sweep.iterdir() if p.name.startswith("2_")]
     assert (job2 / "summary.json").exists()  # the failure did not stop the next job
+    table = (sweep / "sweep_table.md").read_text()  # printed and written at the end
+    assert "| 1 | seed=1 | failed: " in table and table in r.stdout
+    assert "| 0 | seed=0 | " in table and "| 2 | seed=2 | " in table
+    assert table.count("bit/J over 2 episodes") == 2
 
 
 def test_sigterm_checkpoints_and_prints_the_resume_command(tmp_path: Path) -> None:
@@ -166,3 +170,120 @@ def test_wheel_ships_the_configs(tmp_path: Path) -> None:
     wanted = {f"rldc/conf/{p.relative_to(conf)}" for p in conf.rglob("*.yaml")}
     wanted |= {"rldc/py.typed", "rldc/conf/__init__.py"}
     assert wanted and wanted <= names, sorted(wanted - names)
+
+
+def _main_train(args: list[str], capsys) -> tuple[int, str, str]:
+    from rldc.cli import train as cli
+
+    try:
+        cli.main(args)
+        code = 0
+    except SystemExit as err:
+        code = int(err.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_help_lists_groups_and_keys_without_torch() -> None:
+    code = (
+        "import sys; from rldc.cli.train import main; main(['-h']); print('torch' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, text=True,
+                       timeout=60)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    *page, torch_loaded = r.stdout.splitlines()
+    assert torch_loaded == "False"  # the page needs no torch (5 s of imports on 2 cores)
+    text = "\n".join(page)
+    for group, choices in [("env", "paper*, capacity_bound, large"), ("learner", "tabular*")]:
+        assert any(ln.split()[:1] == [group] and choices in ln for ln in page), group
+    for key in ("seed=", "train.episodes=", "train.resume=", "eval.episodes=", "env.<key>=",
+                "learner.anchor=", "threads="):  # fmt: skip
+        assert f"\n  {key}" in text, key
+    assert "_schema" not in text and "$" not in text
+
+
+def test_multirun_cfg_prints_each_jobs_config(capsys) -> None:
+    code, out, err = _main_train(["-m", "--cfg", "job", "seed=0,1", "env=tiny"], capsys)
+    assert code == 0 and "Traceback" not in err, err
+    _, job0, job1 = out.split("# job ")
+    assert job0.startswith("0: seed=0 env=tiny\n") and job1.startswith("1: seed=1 env=tiny\n")
+    import yaml
+
+    assert yaml.safe_load(job1.split("\n", 1)[1])["seed"] == 1
+    assert yaml.safe_load(job0.split("\n", 1)[1])["env"]["K"] == 60
+
+
+def test_slurm_without_slurm_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setenv("PATH", str(tmp_path))  # no sbatch, no srun
+    code, out, err = _main_train(["-m", "seed=0,1", "hydra/launcher=slurm",
+                                  f"hydra.sweep.dir={tmp_path / 'sw'}"], capsys)  # fmt: skip
+    assert code == 2 and _lines(err) == [
+        "rldc-train: config error: hydra/launcher=slurm needs Slurm's sbatch and srun on PATH "
+        "(not found): run the sweep on a Slurm login node, or here with hydra/launcher=local"
+    ]
+    assert not (tmp_path / "sw").exists()
+
+
+def test_local_launcher_runs_one_job_per_core_of_threads() -> None:
+    from omegaconf import OmegaConf
+
+    from rldc.cli.train import compose_config, usable_cpus
+
+    for threads in (1, 2, 64):
+        cfg = compose_config(["hydra/launcher=local", f"threads={threads}"])
+        jobs = OmegaConf.select(cfg, "hydra.launcher.n_jobs")
+        assert jobs == max(1, usable_cpus() // threads)
+
+
+def test_sweep_table_names_each_job_and_its_interval(tmp_path: Path) -> None:
+    from rldc.run.callbacks import TABLE, write_sweep_table
+
+    jobs = [["env=tiny", "seed=0"], ["env=tiny", "seed=1"], ["env=tiny", "seed=2"]]
+    for i, (job, result) in enumerate(zip(jobs, [(941.2, 12.3, 5), (900.0, 0.0, 1), None])):
+        d = tmp_path / f"{i}_job"
+        (d / ".hydra").mkdir(parents=True)
+        (d / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in job))
+        if result is None:
+            (d / "failed.txt").write_text("env.K=0: must be >= 1\n")
+        else:
+            mean, half, n = result
+            summary = {"eval_ee_mean": mean, "eval_ee_ci95": half, "eval_episodes": n}
+            (d / "summary.json").write_text(json.dumps(summary))
+    text = write_sweep_table(tmp_path, [*jobs, ["env=tiny", "seed=3"]])
+    assert (tmp_path / TABLE).read_text() == text
+    rows = [ln for ln in text.splitlines() if ln.startswith("| ") and ln[2].isdigit()]
+    assert rows == [
+        "| 0 | seed=0 | 941.20 +- 12.30 bit/J over 5 episodes |",
+        "| 1 | seed=1 | 900.00 bit/J, no interval (1 episode) |",
+        "| 2 | seed=2 | failed: env.K=0: must be >= 1 |",
+        "| 3 | seed=3 | no result (the job did not start) |",
+    ]
+    assert "every job: env=tiny" in text
+
+
+def test_rldc_eval_takes_rldc_trains_grammar(tmp_path: Path, capsys) -> None:
+    from rldc.cli import evaluate
+    from rldc.run.experiment import train
+
+    run = tmp_path / "run"
+    tiny = {"M": 2, "N": 4, "K": 60, "W": 900.0}
+    train({"env": tiny, "train": {"episodes": 1, "slots": 5}, "eval": {"episodes": 1},
+           "progress": "off", "tensorboard": False}, run)  # fmt: skip
+    capsys.readouterr()
+    assert evaluate.main([f"run={run}", "eval.episodes=1", "learner.anchor=0", "env=tiny"]) == 0
+    out = capsys.readouterr().out
+    assert "no interval (1 episode)" in out and "eval_anchor-0+episodes-1.json" in out
+    assert evaluate.main([f"run={run}", "episodes=1", "anchor=0.0"]) == 0  # the same file
+    assert f"{run}/eval_anchor-0+episodes-1.json" in capsys.readouterr().out
+    assert evaluate.main([f"run={run}", "episodes=1", "env.v=30"]) == 0
+    assert "eval_env.v-30.0+episodes-1.json" in capsys.readouterr().out
+    for bad, line in [
+        ("seed=1", "rldc-eval: unknown argument 'seed': use run=, eval.episodes= (episodes=), "
+                   "first=, learner.anchor= (anchor=), env=<choice> or env.<key>="),
+        ("eval.episodes=1,2", "rldc-eval: eval.episodes=1,2: rldc-eval evaluates one setting "
+                              "(sweep with a shell loop)"),
+        ("env=nope", "rldc-eval: env=nope: no such option (available: capacity_bound, large, "
+                     "paper, tiny, xlarge)"),
+    ]:  # fmt: skip
+        assert evaluate.main([f"run={run}", bad]) == 2
+        assert _lines(capsys.readouterr().err) == [line]

@@ -10,9 +10,13 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import os
 import re
+import shlex
 import shutil
+import string
 import sys
+import textwrap
 import time
 import traceback
 from importlib.resources import files
@@ -21,7 +25,7 @@ from typing import Any, NoReturn
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from rldc.run.config import ConfigError, register_configs, safe_name, unknown_key_message
 
@@ -36,11 +40,33 @@ def _dirname(override_dirname: str) -> str:
     return safe_name(override_dirname or "default")
 
 
+def usable_cpus() -> int:
+    """The cores this process may run on: its CPU affinity, capped by a cgroup (v2) CPU quota
+    where one is set (a container's quota is not visible to ``os.cpu_count``)."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            n = min(n, max(1, int(quota) // int(period)))
+    except (OSError, ValueError):
+        pass
+    return max(1, n)
+
+
+def _jobs(threads: Any = 1) -> int:
+    """Parallel sweep jobs that keep every core busy without oversubscribing it: the usable
+    cores divided by the torch threads of each job (``threads``), at least 1."""
+    return max(1, usable_cpus() // max(1, int(threads)))
+
+
 def install() -> None:
-    """Register the config schemas and the output-path resolver (idempotent)."""
+    """Register the config schemas and the resolvers of the configs (idempotent):
+    ``rldc_dirname`` (run folder names) and ``rldc_jobs`` (the local launcher's n_jobs)."""
     register_configs()
     if not OmegaConf.has_resolver("rldc_dirname"):
         OmegaConf.register_new_resolver("rldc_dirname", _dirname)
+    if not OmegaConf.has_resolver("rldc_jobs"):
+        OmegaConf.register_new_resolver("rldc_jobs", _jobs)
 
 
 install()
@@ -220,12 +246,28 @@ def sweep_jobs(overrides: list[str]) -> tuple[list[list[str]], DictConfig]:
     return [job for batch in batches for job in batch], base
 
 
-def preflight_sweep(overrides: list[str]) -> tuple[Path, int]:
-    """Validate every job of a sweep before any starts: one line per bad value (ConfigError)."""
+def check_launcher(base: DictConfig) -> None:
+    """A Slurm launcher needs Slurm's commands on this machine: ConfigError (one line) without
+    them, instead of submitit's traceback at the first submission."""
+    target = str(OmegaConf.select(base, "hydra.launcher._target_") or "")
+    if not target.endswith("SlurmLauncher"):
+        return
+    missing = [cmd for cmd in ("sbatch", "srun") if shutil.which(cmd) is None]
+    if missing:
+        raise ConfigError(
+            f"hydra/launcher=slurm needs Slurm's {' and '.join(missing)} on PATH (not found): "
+            "run the sweep on a Slurm login node, or here with hydra/launcher=local"
+        )
+
+
+def preflight_sweep(overrides: list[str]) -> tuple[Path, list[list[str]]]:
+    """Validate every job of a sweep before any starts: one line per bad value (ConfigError).
+    Returns the sweep directory and the jobs' override lists."""
     from rldc.run.config import complete, validate
     from rldc.run.experiment import resolve_device
 
     jobs, base = sweep_jobs(overrides)
+    check_launcher(base)
     problems: dict[str, list[int]] = {}
     for i, job in enumerate(jobs):
         try:
@@ -241,7 +283,7 @@ def preflight_sweep(overrides: list[str]) -> tuple[Path, int]:
         raise ConfigError(
             f"{len(problems)} bad value(s) in the sweep, no job started:\n" + "\n".join(lines)
         )
-    return Path(str(base.hydra.sweep.dir)), len(jobs)
+    return Path(str(base.hydra.sweep.dir)), jobs
 
 
 # --------------------------------------------------------------------------------------------
@@ -307,6 +349,7 @@ def _task(cfg: DictConfig) -> float | None:
         resume_command,
         train,
     )
+    from rldc.run.stats import interval_text
 
     hc = HydraConfig.get()
     out = Path(hc.runtime.output_dir)
@@ -339,10 +382,10 @@ def _task(cfg: DictConfig) -> float | None:
     except OSError as err:
         print(f"rldc-train: {os_error_line(err)}", file=sys.stderr)
         sys.exit(1)
+    ee = interval_text(summary["eval_ee_mean"], summary["eval_ee_ci95"], summary["eval_episodes"])
     log.info(
-        "%s: eval E^effi %.2f +- %.2f bit/J over %d episodes; %d slots in %.1f s -> %s",
-        summary["algo"], summary["eval_ee_mean"], summary["eval_ee_ci95"],
-        summary["eval_episodes"], summary["train_slots"], summary["wall_s"], _shown(out),
+        "%s: eval E^effi %s; %d slots in %.1f s -> %s",
+        summary["algo"], ee, summary["train_slots"], summary["wall_s"], _shown(out),
     )  # fmt: skip
     log.info("continue: %s | evaluate: %s", resume_command(_shown(out)), eval_command(_shown(out)))
     return summary["eval_ee_mean"]
@@ -369,31 +412,115 @@ def _report_sweep(sweep_dir: Path, n_jobs: int, since: float) -> int:
     return 1
 
 
+def help_text() -> str:
+    """The page of ``rldc-train --help``: the Hydra help template ``hydra/help/rldc.yaml`` of the
+    config folder, its ``$APP_CONFIG_GROUPS`` listed from the group folders (nothing composed,
+    no torch imported: it prints in well under a second)."""
+    conf = Path(CONFIG_DIR)
+    node = OmegaConf.create({"hydra": {"help": OmegaConf.load(conf / "hydra/help/rldc.yaml")}})
+    template = str(OmegaConf.to_container(node, resolve=True)["hydra"]["help"]["template"])
+    return string.Template(template).safe_substitute(APP_CONFIG_GROUPS=_groups_text(conf))
+
+
+def _groups_text(conf: Path) -> str:
+    """``  env          paper*, capacity_bound, ...`` per group, in the defaults list's order."""
+    defaults: dict[str, str] = {}
+    for item in OmegaConf.to_container(OmegaConf.load(conf / "config.yaml")).get("defaults", []):
+        if isinstance(item, dict):
+            for key, value in item.items():
+                defaults[key.split()[-1]] = str(value)
+    groups = sorted(
+        {p.parent.relative_to(conf).as_posix() for p in conf.rglob("*.yaml") if p.parent != conf}
+        - {"hydra/help"}
+    )
+    groups.sort(key=lambda g: list(defaults).index(g) if g in defaults else len(defaults))
+    lines = []
+    for group in groups:
+        names = sorted(p.stem for p in (conf / group).glob("*.yaml"))
+        names.sort(key=lambda n: n != defaults.get(group))
+        shown = ", ".join(n + ("*" if n == defaults.get(group) else "") for n in names)
+        lines.append(
+            textwrap.fill(shown, 98, initial_indent=f"  {group:<16}", subsequent_indent=" " * 18)
+        )
+    return "\n".join(lines)
+
+
+def _option(args: list[str], *names: str) -> str | None:
+    """The value of ``--name VALUE`` / ``--name=VALUE`` among Hydra's flags, else None."""
+    for k, a in enumerate(args):
+        for name in names:
+            if a == name and k + 1 < len(args):
+                return args[k + 1]
+            if a.startswith(name + "="):
+                return a.split("=", 1)[1]
+    return None
+
+
+def print_sweep_configs(args: list[str]) -> None:
+    """``rldc-train -m --cfg job|hydra|all [--resolve] [-p PKG] <overrides>``: each job's config,
+    headed by its overrides (Hydra prints configs for single runs only)."""
+    kind = _option(args, "--cfg", "-c") or "job"
+    package = _option(args, "--package", "-p")
+    skip = {"-m", "--multirun", "--resolve", "--cfg", "-c", "--package", "-p", kind, package}
+    overrides = [a for a in args if a not in skip and not a.startswith(("--cfg=", "--package="))]
+    jobs, _ = sweep_jobs(overrides)
+    for i, job in enumerate(jobs):
+        cfg = compose_config(job)
+        if kind == "job":
+            cfg = OmegaConf.create(_plain(cfg)) if "--resolve" in args else _unresolved(cfg)
+        elif kind == "hydra":
+            cfg = OmegaConf.create({"hydra": cfg.hydra})
+        node = OmegaConf.select(cfg, package) if package else cfg
+        if isinstance(node, DictConfig | ListConfig):
+            text = OmegaConf.to_yaml(node, resolve="--resolve" in args)
+        else:
+            text = f"{package}: {node}\n"
+        print(f"# job {i}: {shlex.join(job) or '(no overrides)'}\n{text}")
+
+
+def _unresolved(cfg: DictConfig) -> DictConfig:
+    out = copy.copy(cfg)
+    with open_dict(out):
+        del out["hydra"]
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     """``rldc-train [-m] [overrides]``: pre-flight checks, then the Hydra app."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "-h" in args or "--help" in args:
+        print(help_text())
+        return
     from rldc.run.checkpoint import CheckpointError
     from rldc.run.experiment import RunError
+    from rldc.run.provenance import record_command
 
-    args = list(sys.argv[1:] if argv is None else argv)
     prog = sys.argv[0] if sys.argv else "rldc-train"
+    record_command(["rldc-train", *args])
     multirun = any(a in ("-m", "--multirun") for a in args)
     passthrough = any(a.startswith("-") and a not in ("-m", "--multirun") for a in args)
     overrides = [a for a in args if a not in ("-m", "--multirun")]
-    sweep: tuple[Path, int] | None = None
+    sweep: tuple[Path, list[list[str]]] | None = None
     extra: list[str] = []
-    if not passthrough:  # --help, --cfg, --info, ...: Hydra's own
-        try:
+    try:
+        if multirun and passthrough and _option(args, "--cfg", "-c"):
+            print_sweep_configs(args)
+            return
+        if not passthrough:  # --info, --cfg, --hydra-help, ...: Hydra's own
             if multirun:
                 sweep = preflight_sweep(overrides)
             else:
                 extra = preflight_run(overrides)
-        except (ConfigError, RunError, CheckpointError) as err:
-            _refuse(err)
+    except (ConfigError, RunError, CheckpointError) as err:
+        _refuse(err)
     sys.argv = [prog, *args, *extra]
     t0 = time.time()
     _task()
     if sweep is not None:
-        code = _report_sweep(sweep[0], sweep[1], t0)
+        from rldc.run.callbacks import write_sweep_table
+
+        print(write_sweep_table(sweep[0], sweep[1]))
+        code = _report_sweep(sweep[0], len(sweep[1]), t0)
         if code:
             sys.exit(code)
 
