@@ -114,8 +114,12 @@ class RolloutPlanner:
     ) -> None:  # fmt: skip
         if sim.B != 1:
             raise ValueError(f"RolloutPlanner plans for one environment, got batch_size={sim.B}")
-        if base_policy.learners:
-            raise ValueError("RolloutPlanner: the base policy must be fixed rules (no learners)")
+        if any(callable(getattr(x, "update", None)) and getattr(x, "learns", True)
+               for x in base_policy.learners.values()):  # fmt: skip
+            raise ValueError(
+                "RolloutPlanner: the base policy must act without learning (fixed rules or "
+                "fitted heads whose learns is False)"
+            )
         if not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon={horizon!r}: must be an integer >= 1")
         if not isinstance(mc, int) or mc < 2:
@@ -126,6 +130,10 @@ class RolloutPlanner:
             raise ValueError(f"positions={positions!r}: must be one of {list(POSITIONS)}")
         self.popularity, self.positions = popularity, positions
         self._dev_src: NDArray | None = None  # the episode whose devices the copies hold
+        # The episode the futures belong to: None keys them by (seed, slot, future) only, as
+        # algo=rollout does; an int (a collection episode's seed) draws them per episode, so
+        # the label noise of two episodes is independent.
+        self.episode: int | None = None
         bad = sorted(set(decisions) - set(DECIDED))
         if bad:
             raise ValueError(f"decisions {bad}: a rollout may change only {list(DECIDED)}")
@@ -146,7 +154,7 @@ class RolloutPlanner:
         req = np.empty((self.mc, H, K), dtype=np.int64)
         pop = np.empty((self.mc, H, C), dtype=np.int64)
         for j in range(self.mc):  # mc is small; each future is vectorised over devices
-            rng = np.random.default_rng([self.seed, t, j])
+            rng = np.random.default_rng(self._key(t, j))
             u = rng.random((H, 2, K))
             rank = self._ranking(sim, rng)
             for h in range(H):
@@ -156,6 +164,11 @@ class RolloutPlanner:
                     rank = np.argsort(rng.random(C))
                 pop[j, h] = rank
         return req, pop
+
+    def _key(self, *parts: int) -> list[int]:
+        """The seed of one of the planner's streams: (seed, [episode,] parts...)."""
+        head = [self.seed] if self.episode is None else [self.seed, 0x5EED, self.episode]
+        return [*head, *parts]
 
     def _ranking(self, sim: Simulator, rng: np.random.Generator) -> NDArray[np.int64]:
         """The ranking (rank -> type) a future starts from (``popularity``)."""
@@ -181,7 +194,7 @@ class RolloutPlanner:
         sc, cell = self.sc, sim.device_cell[0]
         inside = cell >= 0
         ij = np.stack(np.divmod(np.maximum(cell, 0), sim.Gc), axis=-1)  # (K, 2) lattice indices
-        u = np.random.default_rng([self.seed, sim.K, 0xCE11]).random((self.mc, sim.K, 2))
+        u = np.random.default_rng(self._key(sim.K, 0xCE11)).random((self.mc, sim.K, 2))
         u = np.minimum(u, 1.0 - 1e-9)  # (ij + u) q / q must floor to ij: the same cell
         drawn = sim.o + (ij[None] + u) * sc.q
         pos = np.where(inside[None, :, None], drawn, src[None])  # (mc, K, 2)
@@ -221,7 +234,7 @@ class RolloutPlanner:
         b = self.batch
         self._load_devices(sim)
         load_state(b, sim, devices=False)
-        self.policy.rng = CommonDraws(np.random.default_rng([self.seed, sim.t, mc]), mc)
+        self.policy.rng = CommonDraws(np.random.default_rng(self._key(sim.t, mc)), mc)
         value = np.zeros(b.B)
         for h in range(H):
             if h:

@@ -55,6 +55,11 @@ class RunContext(Protocol):
     config: dict[str, Any]  # the run's validated plain config
     out: Path  # the run directory (a trainer may keep extra files there, named in RUN_FILES)
     device: str
+    eval_sim: Any  # a B = 1 simulator of the run's scenario, for policies to evaluate on
+
+    def ci95(self, values: list[float]) -> float:
+        """Half-width of the Student-t 95% interval of the mean of ``values`` (0 for n < 2)."""
+        ...
 
     @property
     def stop_requested(self) -> bool:
@@ -197,7 +202,12 @@ class LearnerConfig:
         (DQN heads); ``device`` is where networks live."""
         raise NotImplementedError(f"{type(self).__name__} builds no learner")
 
-    def make_trainer(self, c: dict[str, Any], device: str) -> Any:
-        """A loop learner's :class:`rldc.learners.base.Trainer` for the validated run config
-        ``c``; None (the default): a slot learner, trained by the run system's episode loop."""
+    def make_trainer(
+        self, c: dict[str, Any], device: str, *, scenario: Any, streams: Any
+    ) -> Trainer | None:
+        """A loop learner's :class:`Trainer` for the validated run config ``c`` on ``scenario``
+        (a :class:`rldc.model.scenario.Scenario`); ``streams`` is the run's random streams
+        (:mod:`rldc.run.seeds`, handed down so that a learner derives its generators from them
+        without importing the run system). None (the default): a slot learner, trained by the
+        run system's episode loop."""
         return None

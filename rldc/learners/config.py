@@ -153,7 +153,9 @@ class DistilledConfig(LearnerConfig):
 
 #: Learner kinds whose settings live in their learner's own file (``module:Class``), imported on
 #: first use of :data:`LEARNERS`, so that importing this module stays free of torch.
-OWN_FILE: dict[str, str] = {}
+OWN_FILE: dict[str, str] = {
+    "expert": "rldc.learners.expert:ExpertConfig",
+}
 
 
 class _Registry(Mapping):

@@ -42,6 +42,8 @@ class AdvantageHead:
     (bit/J over the planner's horizon), with the learner interface of the coordinator
     (``q_values``, ``act``; ``update`` learns nothing)."""
 
+    learns = False  # fitted offline: acting never changes it (a rollout base policy may hold it)
+
     def __init__(
         self, n_in: int, n_actions: int, hidden: int = 128, seed: int = 0,
         rule: bool | None = None, members: int = 1,

@@ -23,7 +23,7 @@ import numpy as np
 from rldc.learners.base import Policy, Trainer
 from rldc.run import checkpoint as ckpt
 from rldc.run import metrics as M
-from rldc.run.config import complete, validate
+from rldc.run.config import complete, scenario_from_cfg, validate
 from rldc.run.evaluation import (
     LoadedRun,
     eval_name,
@@ -68,6 +68,7 @@ from rldc.run.rundir import (
 from rldc.run.signals import Interrupted, StopSignals
 from rldc.run.stats import ci95
 from rldc.run.writers import RunLogger, custom_scalars_layout, write_json_atomic
+from rldc.sim.simulator import Simulator
 
 __all__ = [
     "CHECKPOINT", "CONFIG", "RESUMABLE_KEYS", "RUN_FILES", "SUMMARY", "EpisodeTrainer",
@@ -95,6 +96,8 @@ class _Context:
                  stop: StopSignals, wall_s: float) -> None:  # fmt: skip
         self.config, self.out, self.device = c, out, device
         self.logger, self._stop = logger, stop
+        self.eval_sim = Simulator(scenario_from_cfg(c), batch_size=1, seed=0)
+        self.ci95 = ci95
         self._wall0, self._t0 = wall_s, time.perf_counter()
 
     @property

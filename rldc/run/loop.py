@@ -297,5 +297,7 @@ class EpisodeTrainer:
 def make_trainer(c: dict[str, Any], device: str) -> Any:
     """The :class:`rldc.learners.base.Trainer` of a validated config: the learner's own
     (``LearnerConfig.make_trainer``: a loop learner) or the episode loop of the slot learners."""
-    trainer = learner_config(c["learner"]).make_trainer(c, device)
+    trainer = learner_config(c["learner"]).make_trainer(
+        c, device, scenario=scenario_from_cfg(c), streams=seeds
+    )
     return trainer if trainer is not None else EpisodeTrainer(c, device)
