@@ -122,6 +122,10 @@ BAD = {  # one out-of-range value per setting of every learner kind
     "huber_delta": 0.0, "double": "yes", "dueling": 2, "reward_scale": float("nan"),
     "storage": "disk", "view": -1, "reward_norm": "max", "checkpoint_replay": "no", "anchor": -0.5,
     "heads": "",
+    "rounds": 0, "layouts": 0, "label_slots": 0, "decisions": ["er"], "horizon": 0, "mc": 1,
+    "teacher": "oracle", "window": -1, "members": 0, "epochs": 0, "margins": [-1.0],
+    "validation_episodes": -1, "validation_first": -1, "shard": 0, "workers": 0,
+    "engine": "spark",
 }  # fmt: skip
 
 
