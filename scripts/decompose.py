@@ -6,9 +6,9 @@ UAV), for a trained run or a fixed policy, evaluated greedily on the common eval
     python scripts/decompose.py algo=greedy algo.no_swarm=true env.no_swarm_mode=every_uav
     python scripts/decompose.py algo=greedy env=capacity_bound --episodes 10 --out table.md
 
-Prints a markdown table (rldc.run.metrics.decomposition_markdown): requests, captured, computed,
-dropped by cause, distance flown, hover time, each energy term and E^effi, per slot, per role
-and per UAV of the role. The aggregation lives in rldc.run.metrics (RoleMeans).
+Prints a markdown table (rldc.analysis.decomposition): requests, captured, computed, dropped by
+cause, distance flown, hover time, each energy term and E^effi, per slot, per role and per UAV
+of the role.
 """
 
 from __future__ import annotations
@@ -20,12 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from rldc.algos.coordinator import Coordinator
+from rldc.analysis.decomposition import decompose, decomposition_markdown
 from rldc.cli.train import _plain, compose_config
 from rldc.model.decisions import DECISIONS
 from rldc.run.config import validate
-from rldc.run.experiment import build, evaluate_episodes, evaluator, load_run
-from rldc.run.metrics import RoleMeans, decomposition_markdown
+from rldc.run.experiment import build, load_run
 from rldc.sim.simulator import Simulator
+
+__all__ = ["decompose", "load", "main"]
 
 
 def load(target: list[str]) -> tuple[dict[str, Any], Simulator, Coordinator, dict, str]:
@@ -39,14 +41,6 @@ def load(target: list[str]) -> tuple[dict[str, Any], Simulator, Coordinator, dic
     if learned:
         sys.exit(f"algo decisions {learned} are learned: give a run directory, or a fixed policy")
     return c, *build(c), " ".join(target)
-
-
-def decompose(sim: Simulator, coord: Coordinator, rngs: dict, episodes: int, first: int = 0):
-    """RoleMeans means of ``episodes`` greedy evaluation episodes (B = 1, evaluation seeds)."""
-    sim, coord = evaluator(sim, coord)
-    roles = RoleMeans(sim.sc)
-    res = evaluate_episodes(sim, coord, episodes, rngs, first, on_record=roles.add)
-    return sim.sc, roles.means(), [r["ee_mean"] for r in res]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,10 +15,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from rldc.cli.evaluate import env_overrides
 from rldc.envs.pettingzoo import RLDCParallelEnv, random_actions
+from rldc.envs.render import write_frames
 from rldc.model.scenario import Scenario
 
 POLICIES = ("random",)
@@ -67,21 +67,10 @@ def main(argv: list[str] | None = None) -> list[Path]:
     env.close()
 
     out = Path(args.out)
+    written = write_frames(frames, out, args.fps)
     if out.suffix.lower() == ".gif":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        images = [Image.fromarray(f) for f in frames]
-        images[0].save(
-            out, save_all=True, append_images=images[1:], duration=int(1000 / args.fps), loop=0
-        )
-        written = [out]
         print(f"wrote {out} ({len(frames)} frames, {slots} slots)")
     else:
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for i, f in enumerate(frames):
-            path = out / f"frame_{i:04d}.png"
-            Image.fromarray(f).save(path)
-            written.append(path)
         print(f"wrote {len(written)} frames to {out}/frame_0000.png ... {written[-1].name}")
     return written
 

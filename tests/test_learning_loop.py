@@ -514,7 +514,7 @@ def test_guide_replaces_learned_actions_by_the_rule_and_evaluation_ignores_it() 
 
 
 def test_the_guide_is_the_greedy_algorithm() -> None:
-    """GUIDE_RULES (the guide and scripts/swap_decisions.py's 'greedy') is algo=greedy."""
+    """GUIDE_RULES (the guide, the greedy heuristic) is algo=greedy."""
     from omegaconf import OmegaConf
 
     from rldc.algos.coordinator import GUIDE_RULES

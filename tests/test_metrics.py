@@ -1,4 +1,4 @@
-"""rldc.run.metrics' per-role decomposition (hand-made records) and scripts/decompose.py."""
+"""rldc.analysis.decomposition (hand-made records) and scripts/decompose.py."""
 
 from __future__ import annotations
 
@@ -8,9 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rldc.analysis.decomposition import (
+    ROLE_ROWS,
+    RoleMeans,
+    decomposition_markdown,
+    role_decomposition,
+)
 from rldc.model.scenario import Scenario
 from rldc.run.experiment import evaluate_run, train
-from rldc.run.metrics import ROLE_ROWS, RoleMeans, decomposition_markdown, role_decomposition
 
 from .conftest import load_script
 

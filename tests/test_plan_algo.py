@@ -1,5 +1,5 @@
 """``algo=rollout``: decision-time rollout planning over the greedy rules through the app. Its
-evaluation equals the planner driven by hand (scripts/rollout_headroom.py's episode, the same
+evaluation equals the planner driven by hand (rldc.analysis.headroom's episode, the same
 seeds and streams); bad planning settings fail with the key."""
 
 from __future__ import annotations
@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rldc.analysis.decomposition import RoleMeans
+from rldc.analysis.headroom import episode
 from rldc.run.config import ConfigError, scenario_from_cfg, validate
 from rldc.run.experiment import build, evaluate_run, train
-from rldc.run.metrics import RoleMeans
 from rldc.run.writers import read_metrics_csv
-
-from .conftest import load_script
 
 PLAN = ("algo=rollout", "algo.plan.mc=2", "algo.plan.horizon=2", "train.episodes=1",
         "eval.every=1")  # fmt: skip
@@ -33,9 +32,8 @@ def test_rollout_algo_evaluation_equals_the_planner_by_hand(make_cfg, tmp_path: 
     c = validate(make_cfg(*PLAN))
     summary = train(c, tmp_path)
     sc = scenario_from_cfg(c)
-    head = load_script("rollout_headroom")
-    by_hand = [head.episode(sc, i, True, 2, 2, RoleMeans(sc))[0] for i in range(2)]
-    greedy = [head.episode(sc, i, False, 2, 2, RoleMeans(sc))[0] for i in range(2)]
+    by_hand = [episode(sc, i, True, 2, 2, RoleMeans(sc))[0] for i in range(2)]
+    greedy = [episode(sc, i, False, 2, 2, RoleMeans(sc))[0] for i in range(2)]
     np.testing.assert_allclose(summary["eval_ee"], by_hand, rtol=1e-12)
     assert not np.allclose(by_hand, greedy)  # the planner changed something
     tags = set(read_metrics_csv(tmp_path))

@@ -153,3 +153,17 @@ def test_the_build_lists_every_package_and_ships_conf_as_rldc_conf() -> None:
         tool["package-dir"] == {"rldc.conf": "conf"} and (REPO / "conf" / "__init__.py").is_file()
     )
     assert not (REPO / "rldc" / "conf").exists()  # it would shadow the mapping in a clone
+
+
+# rollout_distil.py is a study on its way into the package; every other script is a thin CLI.
+_LONG_SCRIPTS = {"rollout_distil.py"}
+
+
+def test_scripts_are_thin_command_lines() -> None:
+    """The product's entry points parse arguments and call the library (at most 80 lines)."""
+    long = {
+        p.name: n
+        for p in (REPO / "scripts").glob("*.py")
+        if p.name not in _LONG_SCRIPTS and (n := len(p.read_text().splitlines())) > 80
+    }
+    assert not long, f"scripts over 80 lines (move the logic into rldc/analysis/): {long}"

@@ -11,8 +11,8 @@ import pytest
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED, CommonDraws, RolloutPlanner, load_state
+from rldc.analysis.decomposition import RoleMeans
 from rldc.model.scenario import Scenario
-from rldc.run.metrics import RoleMeans
 from rldc.sim.simulator import Simulator
 
 from .conftest import load_script

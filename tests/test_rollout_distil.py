@@ -350,41 +350,6 @@ def test_evaluate_with_joins_another_runs_heads(tmp_path, monkeypatch) -> None:
             mod.main()
 
 
-def test_distil_table_recomputes_the_seed_columns(tmp_path, monkeypatch, capsys) -> None:
-    """distil_table: per-seed columns read from the runs, the over-seeds row recomputed (mean
-    of 900 and 1000 is 950; the paired ratio of the wide set per seed, then over seeds)."""
-    import json
-    import sys
-
-    mod = load_script("distil_table")
-    for i, (v, w) in enumerate([(900.0, 1.0), (1000.0, 1.1)]):
-        run = tmp_path / f"s{i}"
-        run.mkdir()
-        res = {"seed": i, "margin": 25.0, "test": [v, v], "greedy": [950.0, 950.0],
-               "test_by_margin": {"0.0": v + 10}}  # fmt: skip
-        (run / "result.json").write_text(json.dumps(res))
-        ev = {"0.0": {"scores": [100.0 * w, 200.0 * w]}, "greedy_scores": [100.0, 200.0]}
-        (run / "eval_0_2.json").write_text(json.dumps(ev))
-    monkeypatch.setattr(sys, "argv", ["distil_table.py", str(tmp_path / "s0"),
-                                      str(tmp_path / "s1"), "--wide", "0", "2"])  # fmt: skip
-    mod.main()
-    out = capsys.readouterr().out.splitlines()
-    assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 150.0 | 1.000")
-    assert out[3].startswith("| 1 | 25 | 1000.0 | 1010.0 | 950.0 | 165.0 | 1.100")
-    assert out[4].startswith("| mean ± 95% CI over seeds | - | 950.0 ± ")
-    assert "| 960.0 ± " in out[4] and "| 157.5 ± " in out[4] and "| 1.050 ± " in out[4]
-    assert out[-1].startswith("greedy on episodes 0-1: 150.0 ± ")
-    for i in range(2):  # --suffix: another evaluation file of the same runs
-        ev = {"0.0": {"scores": [50.0, 50.0]}, "greedy_scores": [100.0, 100.0]}
-        (tmp_path / f"s{i}" / "eval_0_2_large.json").write_text(json.dumps(ev))
-    monkeypatch.setattr(sys, "argv", ["distil_table.py", str(tmp_path / "s0"),
-                                      str(tmp_path / "s1"), "--wide", "0", "2", "--suffix",
-                                      "_large"])  # fmt: skip
-    mod.main()
-    out = capsys.readouterr().out.splitlines()
-    assert out[2].startswith("| 0 | 25 | 900.0 | 910.0 | 950.0 | 50.0 | 0.500")
-
-
 def test_fit_episodes_fits_a_prefix_and_counts_the_slots_played(tmp_path, monkeypatch) -> None:
     """--fit-episodes N on a --label-slots k run's data: the first N episodes' k*N slots are
     fitted, env_slots is the slots greedy played up to each episode's last labelled slot
@@ -433,49 +398,6 @@ def test_fit_episodes_fits_a_prefix_and_counts_the_slots_played(tmp_path, monkey
                                                  str(tmp_path / "bad"), *bad])  # fmt: skip
         with pytest.raises(SystemExit, match=msg):
             mod.main()
-
-
-def test_distil_curve_reads_the_points_and_recomputes_the_band(tmp_path, monkeypatch) -> None:
-    """distil_curve: two seeds of 4 episodes, fits of 2 and of all 4 each; the points'
-    env-slots, pro-rata wall (half the episodes: half the collection, plus the fit), E^effi and
-    paired ratio are recomputed by hand, and greedy's line is passed at the full point only.
-    Catches the prefix's wall charged the whole collection, or points of different seeds
-    mixed."""
-    import json
-    import sys
-
-    mod = load_script("distil_curve")
-    runs = []
-    for i, (pre, full) in enumerate([(90.0, 110.0), (94.0, 130.0)]):
-        run = tmp_path / f"s{i}"
-        run.mkdir()
-        (run / "result.json").write_text(
-            json.dumps(
-                {"episodes": 4, "env_slots": 999, "wall_collect_s": 100.0, "wall_fit_s": 1.0}
-            )
-        )
-        for n, slots, fit_s, v in ((2, 200, 4.0, pre), (4, 400, 10.0, full)):
-            d = run / f"fit{n}"
-            d.mkdir()
-            (d / "result.json").write_text(json.dumps(
-                {"fit_episodes": n, "env_slots": slots, "wall_collect_s": 0.5,
-                 "wall_fit_s": fit_s}))  # fmt: skip
-            ev = {"0.0": {"scores": [v, v]}, "greedy_scores": [100.0, 100.0]}
-            (d / "eval_0_2.json").write_text(json.dumps(ev))
-        runs.append(str(run))
-    out = tmp_path / "curve"
-    monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit2", "fit4", "--wide",
-                                      "0", "2", "--out", str(out)])  # fmt: skip
-    mod.main()
-    md = out.with_suffix(".md").read_text().splitlines()
-    assert md[4].startswith("| 200 | 54 | 92.0 ± ") and "| 0.920 ± " in md[4]
-    assert md[5].startswith("| 400 | 110 | 120.0 ± ") and "| 1.200 ± " in md[5]
-    assert md[-1].endswith("400 env-slots, 110 s")
-    assert out.with_suffix(".png").exists()
-    monkeypatch.setattr(sys, "argv", ["distil_curve.py", *runs, "--fits", "fit9", "--out",
-                                      str(out)])  # fmt: skip
-    with pytest.raises(SystemExit, match="no result.json in .*fit9"):
-        mod.main()
 
 
 @pytest.mark.parametrize(

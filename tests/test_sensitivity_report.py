@@ -1,4 +1,5 @@
-"""scripts/sensitivity.py on hand-made sweeps: matching, ratios, intervals, verdicts, the page."""
+"""rldc.analysis.sensitivity and scripts/sensitivity.py on hand-made sweeps: matching, ratios,
+intervals, verdicts, the page."""
 
 from __future__ import annotations
 
@@ -9,17 +10,11 @@ from pathlib import Path
 
 import pytest
 
+from rldc.analysis import sensitivity as S
 from rldc.analysis.stats import t975
 from rldc.analysis.sweeps import load_runs
 
 from .conftest import load_script
-
-
-def _script():
-    return load_script("sensitivity")
-
-
-S = _script()
 
 
 def _run(root: Path, tag: str, *, swarm: bool, ee: list[float], seed: int = 0,
@@ -136,7 +131,10 @@ def test_verdict_wording() -> None:
 def test_page_and_csv(sweeps: tuple[Path, Path], tmp_path: Path) -> None:
     ns, sw = sweeps
     out, table = tmp_path / "page.md", tmp_path / "runs.csv"
-    assert S.main([str(ns), str(sw), "--out", str(out), "--csv", str(table)]) == 0
+    assert (
+        load_script("sensitivity").main([str(ns), str(sw), "--out", str(out), "--csv", str(table)])
+        == 0
+    )
     page = out.read_text()
     assert "nan" not in page.lower()
     assert "RLDC (learned) is not in these tables" in page

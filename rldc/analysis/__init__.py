@@ -7,6 +7,10 @@
 - :mod:`rldc.analysis.claims`: the paper's claims and their held / not-held criteria
 - :mod:`rldc.analysis.plots`: the figures
 - :mod:`rldc.analysis.deviation`: the deviation study, through :mod:`rldc.run.experiment`
+- :mod:`rldc.analysis.decomposition`: where the energy goes, per slot and role
+- :mod:`rldc.analysis.sensitivity`: fixed swarm against no swarm under the open readings
+- :mod:`rldc.analysis.headroom`: the rollout planner over the greedy heuristic
+- :mod:`rldc.analysis.calibration`: the demand calibration of the fixed policies
 
-Shared by ``scripts/plot.py``, ``report.py``, ``ablate.py``, ``deviation.py`` and the others.
+The scripts in ``scripts/`` are thin command lines over these modules.
 """

@@ -9,6 +9,7 @@ holds the slots played and the slot's E^effi (bit/J).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -129,3 +130,24 @@ def render_frame(
     img = np.asarray(canvas.buffer_rgba())[..., :3].copy()
     fig.clear()
     return img
+
+
+def write_frames(frames: list[NDArray[np.uint8]], out: Path, fps: float = 4.0) -> list[Path]:
+    """Save frames as one GIF (``out`` ending in ``.gif``, ``fps`` frames per second) or as
+    ``out/frame_0000.png`` ...; returns the paths written."""
+    from PIL import Image
+
+    if out.suffix.lower() == ".gif":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(
+            out, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0
+        )
+        return [out]
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i, f in enumerate(frames):
+        path = out / f"frame_{i:04d}.png"
+        Image.fromarray(f).save(path)
+        written.append(path)
+    return written
