@@ -287,3 +287,26 @@ def test_rldc_eval_takes_rldc_trains_grammar(tmp_path: Path, capsys) -> None:
     ]:  # fmt: skip
         assert evaluate.main([f"run={run}", bad]) == 2
         assert _lines(capsys.readouterr().err) == [line]
+
+
+@pytest.mark.parametrize(
+    "override, line",
+    [
+        ("env.K=0", "env.K=0: must be an integer >= 1 in a run"),
+        ("env.M=0", "env.M=0: must be an integer >= 1"),
+        ("env.N=0", "env.N=0: must be an integer >= 1"),
+        ("env.C=0", "env.C=0: must be an integer >= 1"),
+        ("env.S_F=0", "env.S_F=0: must be an integer >= 1"),
+        ("env.T=0", "env.T=0: must be left to train.slots=10"),
+        ("train.slots=0", "train.slots=0: must be an integer >= 1"),
+        ("env.W=0", "env.W=0.0: must be a finite number > 0"),
+    ],
+)
+def test_degenerate_scenario_refused_in_one_line(
+    override: str, line: str, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _main_train([*TINY, "train.episodes=1", override], capsys)
+    assert code == 2 and len(_lines(err)) == 1, err
+    assert err.startswith(f"rldc-train: config error: {line}"), err
+    assert not list(tmp_path.rglob("summary.json")) and not list(tmp_path.rglob("checkpoint.pt"))

@@ -346,8 +346,9 @@ def test_every_tag_a_run_writes_is_named_in_metrics(tmp_path: Path) -> None:
         return tag in fixed or any(re.fullmatch(p, tag) for p in named)
 
     assert [t for t in sorted(tags) if not is_named(t)] == []
-    for q in ("reward", "executed", "table_size", "replay", "grad_steps", "loss", "q", "grad_norm"):
+    for q in ("reward", "executed", "replay", "grad_steps", "loss", "q", "grad_norm"):
         assert M.decision_tag(q, "er") in tags, q
+    assert M.decision_tag("table_size", "er") not in tags  # a tabular learner's tag
 
 
 @pytest.mark.parametrize(

@@ -313,3 +313,23 @@ def test_progress_auto_enable(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("RLDC_PROGRESS", "maybe")
     with pytest.raises(ValueError, match="RLDC_PROGRESS"):
         Progress(5)
+
+
+def _families(run_dir: Path) -> set[str]:
+    return {tag.split("/")[0] for tag in _events(run_dir).Tags()["scalars"]}
+
+
+def test_each_learner_logs_only_its_own_tag_families(tmp_path: Path) -> None:
+    """A DQN run writes no ``tables/...`` (a Q-table's size); a tabular run does, and no DQN
+    families (losses, replay, ...)."""
+    from rldc.run.experiment import train
+
+    base = {"env": {"M": 2, "N": 4, "K": 60, "W": 900.0}, "train": {"episodes": 1, "slots": 5},
+            "eval": {"episodes": 1}, "progress": "off"}  # fmt: skip
+    dqn = {**base, "learner": {"kind": "dqn", "warmup": 20, "batch_size": 16,
+                               "buffer_size": 200, "hidden": [16]}}  # fmt: skip
+    train(dqn, tmp_path / "dqn")
+    train(base, tmp_path / "tabular")
+    deep, tab = _families(tmp_path / "dqn"), _families(tmp_path / "tabular")
+    assert "tables" not in deep and {"charts", "eval", "losses", "replay", "q"} <= deep, deep
+    assert "tables" in tab and not {"losses", "replay", "q", "grad_norm"} & tab, tab

@@ -3,6 +3,7 @@ an interval printed only where there is one."""
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 import subprocess
@@ -82,3 +83,21 @@ def test_one_value_has_no_interval() -> None:
     assert interval_text(1.05, 0.01, 3, unit="x greedy", over="seeds") == (
         "1.05 +- 0.01 x greedy over 3 seeds"
     )
+
+
+def test_summary_records_version_revision_and_command(tmp_path: Path, monkeypatch) -> None:
+    from rldc.run.experiment import train
+
+    monkeypatch.setattr(P, "_command", ["rldc-train", "env=tiny", "name=a b"])
+    cfg = {"env": {"M": 2, "N": 4, "K": 60, "W": 900.0}, "train": {"episodes": 1, "slots": 5},
+           "eval": {"episodes": 1}, "progress": "off", "tensorboard": False}  # fmt: skip
+    train(cfg, tmp_path)
+    got = json.loads((tmp_path / "summary.json").read_text())
+    assert got["version"] == rldc.__version__
+    assert got["command"] == "rldc-train env=tiny 'name=a b'"
+    assert got["revision"] == P.git_revision()  # None outside a checkout of its own
+    assert got["git_revision"] == (got["revision"] or "unknown")  # the older key, kept
+
+
+def test_no_value_is_not_evaluated() -> None:
+    assert interval_text(0.0, 0.0, 0) == "not evaluated (0 episodes)"

@@ -64,10 +64,13 @@ def test_refused_resume_names_each_key_and_leaves_the_run_unchanged(tmp_path: Pa
 
 def test_resume_may_extend_the_budget(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    train(TINY, run)
+    assert train(TINY, run)["train_budgets"] == [3]
     s = train(_with(TINY, episodes=5, resume=str(run)), run)
     assert s["train_episodes"] == 5
     assert json.loads((run / "config.json").read_text())["train"]["episodes"] == 5
+    # the run says both budgets, the first one first; a resume within a budget adds none
+    assert s["train_budgets"] == [3, 5] and s["train_unit"] == "episode"
+    assert json.loads((run / "summary.json").read_text())["train_budgets"] == [3, 5]
 
 
 # ------------------------------------------------------------------ item 2: no silent overwrite
@@ -128,6 +131,7 @@ def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig
     resumed = train(_with(TINY, episodes=4, checkpoint_every=0, resume=str(cut)), cut)
     for key in ("eval_ee", "eval_history", "train_slots", "table_sizes"):
         assert resumed[key] == full[key], key
+    assert resumed["train_budgets"] == [4]  # resumed within its budget: one budget
 
 
 # ------------------------------------------------------------------ item 7: one clear line
@@ -288,4 +292,5 @@ def test_readme_python_example_runs(tmp_path: Path, monkeypatch) -> None:
     block = re.search(r"## Python API\n+```python\n(.*?)```", text, re.S)
     assert block, "README has a Python API example"
     monkeypatch.chdir(tmp_path)
-    exec(compile(block.group(1), "README.md", "exec"), {})
+    for _ in range(2):  # a second run of the snippet works too (it overwrites its own run)
+        exec(compile(block.group(1), "README.md", "exec"), {})

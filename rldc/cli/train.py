@@ -383,9 +383,15 @@ def _task(cfg: DictConfig) -> float | None:
         print(f"rldc-train: {os_error_line(err)}", file=sys.stderr)
         sys.exit(1)
     ee = interval_text(summary["eval_ee_mean"], summary["eval_ee_ci95"], summary["eval_episodes"])
+    budgets = summary.get("train_budgets", [])
+    extended = (
+        f" (budget extended: {' -> '.join(map(str, budgets))} {summary['train_unit']}s)"
+        if len(budgets) > 1
+        else ""
+    )
     log.info(
-        "%s: eval E^effi %s; %d slots in %.1f s -> %s",
-        summary["algo"], ee, summary["train_slots"], summary["wall_s"], _shown(out),
+        "%s: eval E^effi %s; %d slots in %.1f s%s -> %s",
+        summary["algo"], ee, summary["train_slots"], summary["wall_s"], extended, _shown(out),
     )  # fmt: skip
     log.info("continue: %s | evaluate: %s", resume_command(_shown(out)), eval_command(_shown(out)))
     return summary["eval_ee_mean"]

@@ -45,6 +45,7 @@ from rldc.run.loop import (
     run_episode,
 )
 from rldc.run.progress import Progress
+from rldc.run.provenance import provenance
 from rldc.run.rundir import (
     CHECKPOINT,
     CONFIG,
@@ -119,6 +120,19 @@ class _Context:
         return self._wall0 + (time.perf_counter() - self._t0)
 
 
+def _budgets(payload: dict | None, c: dict[str, Any], total: int) -> list[int]:
+    """The budgets a run has been given (units of its trainer), the current one last: a resume
+    with a larger ``train.episodes`` adds one."""
+    budgets = [int(b) for b in (payload or {}).get("train_budgets", [])]
+    if payload is not None and not budgets:  # a checkpoint from before train_budgets
+        first = payload.get("state", {}).get("budget_slots")  # the episode loop's first budget
+        if first:
+            budgets = [int(first) // c["train"]["slots"]]
+    if not budgets or budgets[-1] != total:
+        budgets.append(int(total))
+    return budgets
+
+
 class _Run:
     """One run's files around its trainer: logger, progress, checkpoints, the summary."""
 
@@ -143,11 +157,13 @@ class _Run:
         self.progress = Progress(t.total, enabled=enabled, desc=t.unit, units={"ee": "bit/J"})
         self.progress.update(t.done)
         self.saved = t.done if self.resumed else None
+        self.budgets = _budgets(payload, c, t.total)
 
     def save(self) -> None:
         """Checkpoint (after flushing the logs); RunError naming what is intact on OSError."""
         payload = self.trainer.state_dict()
         payload["run_wall_s"] = self.ctx.wall()
+        payload["train_budgets"] = self.budgets
         try:
             self.logger.flush()  # everything logged up to the checkpoint is on disk before it
             meta = {**run_meta(self.c), "config": self.c}
@@ -188,11 +204,14 @@ class _Run:
             self.progress.close()
 
     def summary(self) -> dict[str, Any]:
-        """summary.json: the final evaluation, the trainer's history and budgets, the config."""
+        """summary.json: the final evaluation, the trainer's history and budgets (``train_budgets``:
+        each budget the run was given, in ``train_unit``s, the first one first), the config and
+        where it came from (version, revision, command)."""
         c, wall = self.c, self.ctx.wall()
         own = self.trainer.summary(self.ctx)
         last = own.get("eval_ee", [])
         slots = own.get("train_slots", self.trainer.global_step)
+        origin = provenance()
         return {
             "eval_ee_mean": float(np.mean(last)) if last else 0.0,
             "eval_ee_std": float(np.std(last)) if last else 0.0,
@@ -204,8 +223,13 @@ class _Run:
             "algo": c["algo"]["name"],
             "learner": c["learner"]["kind"],
             "seed": c["seed"],
+            "train_budgets": self.budgets,
+            "train_unit": self.trainer.unit,
             "config": c,
-            "git_revision": git_revision(),
+            "version": origin["version"],
+            "revision": origin["git_revision"],
+            "command": origin["command"],
+            "git_revision": origin["git_revision"] or "unknown",  # the older key, kept
         }
 
 

@@ -140,6 +140,18 @@ def learner_stats(coord: Coordinator, prefix: str) -> dict[str, float]:
     return out
 
 
+def table_scalars(coord: Coordinator) -> dict[str, float]:
+    """``tables/<d>``: the Q-table entries of each tabular learner. Only tabular learners log
+    them: a DQN head's size is its replay, already logged as ``replay/<d>``."""
+    from rldc.learners.tabular import TabularLearner
+
+    return {
+        M.decision_tag("table_size", d): learner.size()
+        for d, learner in coord.learners.items()
+        if isinstance(learner, TabularLearner)
+    }
+
+
 class EpisodeTrainer:
     """The slot learners' training (:class:`rldc.learners.base.Trainer`; a unit is an episode).
 
@@ -274,8 +286,7 @@ class EpisodeTrainer:
                 **res["rewards"],
                 **res["record"],
             }
-            sizes = self.coord.table_sizes()
-            scalars.update({M.decision_tag("table_size", d): n for d, n in sizes.items()})
+            scalars.update(table_scalars(self.coord))
             scalars.update({M.decision_tag("plan", d): n / self.slots_per_episode
                             for d, n in self.coord.plan_changes.items()})  # fmt: skip
             ctx.log(self.state["global_step"], scalars)

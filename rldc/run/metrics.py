@@ -29,7 +29,7 @@ DECISION_TAGS = {
     "executed": "executed/{d}",  # share of agents whose decision took effect
     "deviate": "anchor/{d}",  # anchored acting: share of agents whose action is not the rule's
     "plan": "plan/changes_{d}",  # algo.plan: the rollout planner's changes per slot
-    "table_size": "tables/{d}",  # Q-table entries (tabular) or replay transitions (DQN)
+    "table_size": "tables/{d}",  # Q-table entries (tabular learners only)
     "replay": "replay/{d}",  # transitions in the replay buffer
     "grad_steps": "charts/grad_steps_{d}",  # gradient steps of the update
     "loss": "losses/{d}",

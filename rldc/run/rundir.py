@@ -10,7 +10,6 @@ import errno
 import glob
 import os
 import shutil
-import subprocess
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -145,19 +144,11 @@ def os_error_line(err: OSError) -> str:
 
 
 def git_revision() -> str:
-    """The code's git revision (with '-dirty' when the tree has changes), or 'unknown'."""
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here, capture_output=True, text=True, timeout=5,
-        ).stdout.strip()  # fmt: skip
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (rev + ("-dirty" if dirty else "")) if rev else "unknown"
+    """The checkout's git revision (with '-dirty' when tracked files differ), or 'unknown'
+    (:func:`rldc.run.provenance.git_revision`, as summary.json's ``git_revision`` records it)."""
+    from rldc.run.provenance import git_revision as revision
+
+    return revision() or "unknown"
 
 
 def resolve_device(name: str) -> str:

@@ -85,7 +85,10 @@ def interval_text(
     mean: float, half: float, n: int, *, unit: str = "bit/J", over: str = "episodes"
 ) -> str:
     """A mean and its 95% half-width for printing: ``"941.20 +- 12.30 bit/J over 5 episodes"``;
-    one value has no interval: ``"941.20 bit/J, no interval (1 episode)"``."""
+    one value has no interval: ``"941.20 bit/J, no interval (1 episode)"``; none is
+    ``"not evaluated (0 episodes)"``."""
+    if n == 0:
+        return f"not evaluated (0 {over})"
     if n < 2:
         return f"{mean:.2f} {unit}, no interval ({n} {over.removesuffix('s')})"
     return f"{mean:.2f} +- {half:.2f} {unit} over {n} {over}"
