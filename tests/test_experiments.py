@@ -326,7 +326,8 @@ def test_plot_infers_fig3_fig4_ablation(sweeps):
     rows = read_points_csv(out / "fig4_ci.csv")
     assert {r["series"] for r in rows} == {f"RLDC, q = {q} m" for q in (25, 50, 75)}
     assert "ablation" in _script("ablate.py", dirs["ablation_ci"], "--out", out, cwd=tmp)
-    abl = {r["variant"]: r for r in csv.DictReader(open(out / "ablation_ci.csv"))}
+    with open(out / "ablation_ci.csv") as f:
+        abl = {r["variant"]: r for r in csv.DictReader(f)}
     assert set(abl) == {
         FULL_LABEL,
         "er=threshold",
