@@ -503,3 +503,20 @@ def test_polyak_target_update() -> None:
     head.update(steps=1)
     for t, a, o in zip(head.target.parameters(), t0, head.net.parameters()):
         torch.testing.assert_close(t, 0.75 * a + 0.25 * o)
+
+
+def test_dueling_head_is_value_plus_centred_advantage_per_row() -> None:
+    """Q(s, a) = V(s) + A(s, a) - mean_a A(s, a), row by row: a batch gives each row's own
+    values (no mean over the batch), and Q minus its mean over actions is A's."""
+    from rldc.learners.dqn import _Dueling
+
+    torch.manual_seed(0)
+    net = _Dueling(5, 4, (8,))
+    x = torch.randn(6, 5)
+    q = net(x)
+    for i in range(6):
+        torch.testing.assert_close(q[i : i + 1], net(x[i : i + 1]))
+    z = net.trunk(x)
+    a = net.adv(z)
+    torch.testing.assert_close(q - q.mean(-1, keepdim=True), a - a.mean(-1, keepdim=True))
+    torch.testing.assert_close(q.mean(-1, keepdim=True), net.value(z))

@@ -196,3 +196,25 @@ def test_cell_positions_keep_the_counts_and_forget_the_positions() -> None:
     np.testing.assert_array_equal(b.device_cell, np.repeat(sim.device_cell, b.B, axis=0))
     with pytest.raises(ValueError, match="positions='gps'"):
         RolloutPlanner(sim, greedy, positions="gps")
+
+
+def test_improve_takes_the_best_of_several_significant_changes(monkeypatch) -> None:
+    """Hand-made gains: an agent with two changes past the 2-SE bar gets the larger; a large gain
+    within its noise (20 +- 15) and a gain below 0 are not taken; masked (NaN) never."""
+    from rldc.algos.rollout import Gains
+
+    sim, greedy, obs, actions = _setup(0)
+    pl = RolloutPlanner(sim, greedy, horizon=1, mc=2, decisions=("lt",))
+    k, A = pl.width["lt"]
+    mean, se = np.full((k, A), np.nan), np.full((k, A), np.nan)
+    base = np.full(k, A - 1)  # the base action: the last one for both leaders
+    actions = {**actions, "lt": base[None].copy()}
+    mean[0, :4], se[0, :4] = [5.0, 9.0, 20.0, -1.0], [1.0, 1.0, 15.0, 0.1]
+    mean[1, :3], se[1, :3] = [20.0, -3.0, 0.5], [15.0, 0.1, 0.1]
+    mean[:, -1], se[:, -1] = 0.0, 0.0
+    g = Gains({"lt": mean}, {"lt": se}, {"lt": base})
+    monkeypatch.setattr(pl, "gains", lambda *a: g)
+    out, changed, _ = pl.improve(sim, obs, actions)
+    # leader 0: 9 > 5, both past the bar; leader 1: 0.5 > 2 x 0.1, and 20 +- 15 is noise
+    np.testing.assert_array_equal(out["lt"][0], [1, 2])
+    assert changed["lt"] == 2

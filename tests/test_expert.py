@@ -1,0 +1,310 @@
+"""learner=expert (rldc.learners.expert, rldc.algos.labels): labels relative to greedy's action,
+the same for any split of the collection, acting that reads the observation only, the fit that
+never sees its held-out rows, argmax acting, exact resume mid-round, bad settings in one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rldc.algos.coordinator import GUIDE_RULES, Coordinator
+from rldc.algos.labels import COLS, ShardJob, collect_shard, join_rows, relative_to_rule
+from rldc.algos.rollout import STATE, RolloutPlanner
+from rldc.envs.features import FeatureEncoder
+from rldc.learners import expert as X
+from rldc.learners.distilled import AdvantageHead
+from rldc.model.scenario import Scenario
+from rldc.run import seeds as S
+from rldc.sim.simulator import Simulator
+
+from .conftest import REPO
+
+SC = Scenario(M=2, N=4, K=60, W=900.0, T=8)
+
+
+# ----------------------------------------------------------------------------- labels
+def test_gains_relative_to_the_rule_by_hand() -> None:
+    """g[a] - g[rule]; the SE of a difference bounded by the sum of the two SEs; 0 at the rule."""
+    mean = np.array([[0.0, 5.0, np.nan, -2.0], [3.0, 0.0, 1.0, np.nan]])
+    se = np.array([[0.0, 1.0, np.nan, 0.5], [0.25, 0.0, 2.0, np.nan]])
+    g, s = relative_to_rule(mean, se, np.array([1, 1]))
+    np.testing.assert_array_equal(g, [[-5.0, 0.0, np.nan, -7.0], [3.0, 0.0, 1.0, np.nan]])
+    np.testing.assert_array_equal(s, [[1.0, 0.0, np.nan, 1.5], [0.25, 0.0, 2.0, np.nan]])
+
+
+def _job(episodes: list[int], decisions: tuple[str, ...] = ("lt", "ft"), build=None) -> ShardJob:
+    return ShardJob(SC, 0, episodes, [S.train_seed(0, e) for e in episodes],
+                    [S.collect_rules_rng(0, e) for e in episodes], list(decisions), 2, 3, 2,
+                    "estimated", "cell", build)  # fmt: skip
+
+
+def test_labels_are_the_planners_gains_over_greedys_action() -> None:
+    """Each labelled agent-slot: 0 at greedy's action (the rule column), the masked actions 0
+    and unmasked, greedy's action the argmax of the rule block; the mask is the observation's."""
+    out = collect_shard(_job([0]))
+    for d, cols in out["rows"].items():
+        a = cols["a"]
+        np.testing.assert_array_equal(cols["r"][..., :-1].argmax(-1), a)
+        np.testing.assert_array_equal(np.take_along_axis(cols["g"], a[..., None], -1), 0.0)
+        assert (cols["g"][~cols["m"].astype(bool)] == 0.0).all(), d
+        assert cols["m"][np.arange(len(a))[:, None], np.arange(a.shape[1]), a].all(), d
+        assert (cols["s"] >= 0).all() and (cols["g"] != 0).any(), d
+    assert out["planner_slots"] > out["env_slots"] > 0
+
+
+def test_labels_identical_for_any_split_of_the_episodes() -> None:
+    """Every stream is the episode's: one shard of episodes 0-2, or shards {0} and {1, 2}, or
+    the two-process engine, give the same rows bit for bit."""
+    whole = collect_shard(_job([0, 1, 2]))
+    parts = [collect_shard(_job([0])), collect_shard(_job([1, 2]))]
+    joined = join_rows([p["rows"] for p in parts], ["lt", "ft"])
+    pooled = X._Engine("local", 2).map([_job([0]), _job([1, 2])])
+    for other in (joined, join_rows([p["rows"] for p in pooled], ["lt", "ft"])):
+        for d in ("lt", "ft"):
+            for c in COLS:
+                np.testing.assert_array_equal(whole["rows"][d][c], other[d][c], err_msg=d + c)
+    assert whole["env_slots"] == sum(p["env_slots"] for p in parts)
+    assert whole["planner_slots"] == sum(p["planner_slots"] for p in pooled)
+
+
+def test_the_futures_are_drawn_per_episode_and_per_future() -> None:
+    sim = Simulator(SC, batch_size=1, seed=0)
+    sim.reset(seed=3)
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng(1))
+    pl = RolloutPlanner(sim, greedy, horizon=4, mc=3)
+    req, _ = pl._futures(sim, 4)
+    assert not np.array_equal(req[0], req[1]) and not np.array_equal(req[1], req[2])
+    pl.episode = 11
+    a, _ = pl._futures(sim, 4)
+    pl.episode = 12
+    b, _ = pl._futures(sim, 4)
+    assert not np.array_equal(a, b) and not np.array_equal(a, req)
+
+
+def test_the_futures_ranking_shifts_when_the_simulators_does() -> None:
+    """shift_every inside the horizon: the planner's futures redraw the ranking after the same
+    slots as the simulator, and each slot's requests follow the ranking in force during it
+    (a Zipf exponent of 8 makes rank 0 nearly every request)."""
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=12, shift_every=3, zipf_s=8.0, p_request=1.0)
+    sim = Simulator(sc, batch_size=1, seed=0)
+    obs = sim.reset(seed=3)
+    greedy = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng(1))
+    sim.step(greedy.act(obs, 0.0)[0])  # t = 1: the boundaries at h = 1, 4, 7
+    H = 8
+    pl = RolloutPlanner(sim, greedy, horizon=H, mc=2, popularity="known")
+    req, pop = pl._futures(sim, H)
+    real = Simulator(sc, batch_size=1, seed=5)
+    from rldc.algos.rollout import load_state
+
+    load_state(real, sim)
+    ranks = [real.popularity[0].copy()]
+    for _ in range(H):
+        real.step(greedy.on(real).act(real.observe(), 0.0)[0])
+        ranks.append(real.popularity[0].copy())
+    real_shift = [h for h in range(H) if not np.array_equal(ranks[h + 1], ranks[h])]
+    assert real_shift == [1, 4, 7]
+    for j in range(2):
+        before = [sim.popularity[0], *pop[j, :-1]]  # the ranking in force during slot h
+        shift = [h for h in range(H) if not np.array_equal(pop[j, h], before[h])]
+        assert shift == real_shift, j
+        for h in range(H):
+            types, counts = np.unique(req[j, h][req[j, h] >= 0], return_counts=True)
+            assert types[counts.argmax()] == before[h][0], (j, h)
+
+
+# ----------------------------------------------------------------------------- acting
+def _heads(sim: Simulator, decisions: tuple[str, ...], seed: int = 0) -> dict:
+    enc = FeatureEncoder(sim)
+    n = sim.sc.action_counts
+    out = {d: AdvantageHead(enc.dims[d] + n[d] + 1, n[d], 16, seed=seed + i, rule=True)
+           for i, d in enumerate(decisions)}  # fmt: skip
+    for h in out.values():
+        h.scale = 300.0  # predicted gains of tens of bit/J: margins 0 and 30 both deviate
+    return out
+
+
+def _hidden_twin(sim: Simulator, seed: int) -> Simulator:
+    """A simulator whose observation equals ``sim``'s and whose hidden state does not: the true
+    ranking permuted, every device moved inside its small cell, another generator (so other
+    future requests), no slot record but last slot's requests."""
+    twin = Simulator(sim.sc, batch_size=1, seed=seed)
+    rng = np.random.default_rng(seed)
+    cell = sim.device_cell[0]
+    ij = np.stack(np.divmod(np.maximum(cell, 0), sim.Gc), axis=-1)
+    inside = (cell >= 0)[:, None]
+    moved = sim.o + (ij + np.minimum(rng.random(ij.shape), 1 - 1e-9)) * sim.sc.q
+    twin.set_devices(np.where(inside, moved, sim.device_pos[0])[None])
+    for name in STATE:
+        setattr(twin, name, getattr(sim, name).copy())
+    twin.popularity = rng.permutation(sim.C)[None]
+    # last slot's requests (types) were received by the UAVs: observed (the AP rule reads them);
+    # nothing else of the slot record is carried over
+    twin.slot_record = {"requests": sim.slot_record["requests"].copy()} if sim.slot_record else {}
+    twin.t = sim.t
+    twin.refresh()
+    return twin
+
+
+def test_acting_reads_the_observation_only() -> None:
+    """At every slot of an episode the expert policy (heads of LT, DC, FT, margin 0 and 30)
+    acts the same on a twin whose hidden state differs (true ranking, positions inside the
+    cells, generator, future requests) and whose observation is the same."""
+    sim = Simulator(SC, batch_size=1, seed=0)
+    heads = _heads(sim, ("lt", "dc", "ft"))
+    sources = X.learned_sources({"name": "rldc"}, ["lt", "dc", "ft"])
+    obs = sim.reset(seed=4)
+    deviated = 0
+    for t in range(SC.T):
+        twin = _hidden_twin(sim, 100 + t)
+        tobs = twin.observe()
+        assert not np.array_equal(twin.device_pos, sim.device_pos)
+        for k in obs:
+            np.testing.assert_array_equal(tobs[k], obs[k], err_msg=k)
+        g, _ = X.make_policy(sim, {}, sources, 0.0, np.random.default_rng(t)).act(obs, 0)
+        for margin in (30.0, 0.0):
+            a, _ = X.make_policy(sim, heads, sources, margin, np.random.default_rng(t)).act(obs, 0)
+            b, _ = X.make_policy(twin, heads, sources, margin, np.random.default_rng(t)).act(
+                tobs, 0
+            )
+            for d in a:
+                np.testing.assert_array_equal(a[d], b[d], err_msg=f"{d} at slot {t}")
+            deviated += sum(int((a[d] != g[d]).sum()) for d in ("lt", "dc", "ft"))
+        sim.step(a)
+        obs = sim.observe()
+    assert deviated > 0  # the heads act: the probe is not greedy against greedy
+
+
+def test_act_is_the_argmax_of_the_valid_predicted_gains() -> None:
+    head = AdvantageHead(3, 4, 8, seed=0, members=2)
+    for net in head.nets:
+        for p in net.parameters():
+            torch.nn.init.zeros_(p)
+    head.nets[0][-1].bias.data = torch.tensor([1.0, 4.0, 3.0, -1.0])
+    head.nets[1][-1].bias.data = torch.tensor([1.0, 0.0, 3.0, 5.0])  # mean [1, 2, 3, 2]
+    head.scale = 10.0
+    x = np.zeros((2, 3), dtype=np.float32)
+    mask = np.array([[True, True, True, True], [True, True, False, True]])
+    np.testing.assert_array_equal(head.q_values(x, mask), [[10, 20, 30, 20], [10, 20, -np.inf, 20]])
+    np.testing.assert_array_equal(head.act(x, mask), [2, 1])
+
+
+def test_fit_never_reads_its_held_out_rows() -> None:
+    """The last 10% of the rows are held out: whatever they hold, the fitted weights are the
+    same; the held-out error is of those rows."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(200, 5)).astype(np.float32)
+    g = (x[:, :3] * 50).astype(np.float32)
+    m = np.ones_like(g)
+    a, b = AdvantageHead(5, 3, 8, seed=1), AdvantageHead(5, 3, 8, seed=1)
+    g2, x2 = g.copy(), x.copy()
+    g2[180:] = 1e4
+    x2[180:] = 7.0
+    b.scale = a.scale
+    mse_a = a.fit(x, g, m, 3, seed=2)
+    mse_b = b.fit(x2, g2, m, 3, seed=2)
+    # the scale is set from every row; hold it equal so that only the training rows differ
+    g3 = g.copy()
+    g3[180:] *= -1.0  # same squares: same scale, other targets
+    c = AdvantageHead(5, 3, 8, seed=1)
+    mse_c = c.fit(x2, g3, m, 3, seed=2)
+    for pa, pc in zip(a.net.parameters(), c.net.parameters(), strict=True):
+        torch.testing.assert_close(pa, pc)
+    assert mse_c[0] == pytest.approx(mse_a[0]) and mse_c[1] != pytest.approx(mse_a[1])
+    assert mse_b[1] > 100 * mse_a[1]
+
+
+# ----------------------------------------------------------------------------- the learner
+EXPERT = {
+    "env": {"M": 2, "N": 4, "K": 60, "W": 900.0},
+    "train": {"slots": 8},
+    "learner": {"kind": "expert", "rounds": 2, "layouts": 4, "shard": 2, "label_slots": 2,
+                "mc": 2, "horizon": 3, "epochs": 2, "hidden": 16, "margins": [0.0, 20.0],
+                "validation_episodes": 1, "decisions": ["lt", "ft"]},
+    "eval": {"episodes": 2},
+    "progress": "off",
+    "tensorboard": True,
+}  # fmt: skip
+
+
+def test_a_run_logs_its_rounds_and_resumes_mid_round_exactly(tmp_path: Path, monkeypatch) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from rldc.run.experiment import Interrupted, train
+    from rldc.run.metrics import EVAL_EE
+
+    full = train(json.loads(json.dumps(EXPERT)), tmp_path / "full")
+    assert full["rounds"] == 2 and full["env_slots"] == full["train_slots"] > 0
+    assert full["planner_slots"] > full["env_slots"]
+    assert full["ratio_greedy"] == pytest.approx(
+        np.mean(np.array(full["eval_ee"]) / np.array(full["greedy_ee"]))
+    )
+    assert set(full["wall_by_phase_s"]) == {"collect", "fit", "evaluate"}
+    ev = EventAccumulator(str(tmp_path / "full")).Reload()
+    tags = set(ev.Tags()["scalars"])
+    assert X.EVAL_EE == EVAL_EE
+    want = [EVAL_EE, X.T_RATIO, X.T_GREEDY, X.T_PLANNER, X.T_MARGIN, "losses/fit_lt"]
+    want += ["expert/labelled_slots_ft", "expert/planner_gain_lt", "charts/wall_collect"]
+    for tag in want:
+        assert tag in tags, tag
+    assert not any(t.startswith("tables/") for t in tags)
+    assert len(ev.Scalars(EVAL_EE)) == 2
+
+    real = X.ExpertTrainer._collect
+    calls = {"n": 0}
+
+    def collect(self, ctx, r, k):
+        real(self, ctx, r, k)
+        calls["n"] += 1
+        if calls["n"] == 4:  # round 1, its first shard: mid-round
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(X.ExpertTrainer, "_collect", collect)
+    cut = tmp_path / "cut"
+    with pytest.raises(Interrupted):
+        train(json.loads(json.dumps(EXPERT)), cut)
+    monkeypatch.setattr(X.ExpertTrainer, "_collect", real)
+    again = json.loads(json.dumps(EXPERT))
+    again["train"]["resume"] = str(cut)
+    resumed = train(again, cut)
+    for key in ("eval_ee", "greedy_ee", "eval_history", "env_slots", "planner_slots", "margin"):
+        assert resumed[key] == full[key], key
+
+
+def test_the_greedy_round_is_greedy_and_decisions_off_the_algo_refused() -> None:
+    from rldc.learners.base import LearnerConfig  # noqa: F401  (the registry's base)
+
+    src = X.learned_sources({"name": "fixed_swarm", "dc": "fixed", "lt": "learn"}, ["lt", "dc"])
+    assert src["lt"] == "learn" and src["dc"] == "fixed" and src["ft"] == GUIDE_RULES["ft"]
+    cfg = X.ExpertConfig(decisions=["dc"])
+    with pytest.raises(ValueError, match=r"^decisions=\['dc'\]: must be decisions that algo="):
+        X.ExpertTrainer(cfg, {"threads": 1, "seed": 0, "algo": {"name": "x", "dc": "fixed"}},
+                        SC, S)  # fmt: skip
+
+
+def test_ray_without_ray_is_one_line(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(ValueError) as err:
+        X.ExpertConfig(engine="ray")
+    msg = str(err.value)
+    assert msg.startswith("engine='ray': must be ") and "[ray]" in msg and "\n" not in msg
+
+
+def test_cli_refuses_zero_rounds_in_one_line_and_writes_nothing(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    p = subprocess.run(
+        [sys.executable, "-m", "rldc.cli.train", "learner=expert", "learner.rounds=0",
+         "env=tiny", "progress=off", f"hydra.run.dir={tmp_path}/out", "name=x"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1 and "learner.rounds=0: must be " in lines[0]
+    assert not (tmp_path / "runs").exists()
