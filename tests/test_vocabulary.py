@@ -126,6 +126,8 @@ BAD = {  # one out-of-range value per setting of every learner kind
     "teacher": "oracle", "window": -1, "members": 0, "epochs": 0, "margins": [-1.0],
     "validation_episodes": -1, "validation_first": -1, "shard": 0, "workers": 0,
     "engine": "spark",
+    "critic": "central", "rollout_episodes": 0, "minibatch": 0, "clip": 1.0, "entropy": -0.1,
+    "gae_lambda": 1.5, "critic_coef": 0.0,
 }  # fmt: skip
 
 

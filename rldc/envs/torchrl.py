@@ -13,12 +13,18 @@ batch size ``()``, on one environment). Agents come in two groups, ``env.group_m
                  flat:     (g, "action_mask")      bool (*b, n, P + 4 | 8M)
                  factored: (g, d, "action_mask")   bool (*b, n, n_d)   d in er|ap|lt, dc|ft|td
                  "ee"                             float32 (*b, 1)   last E^effi (bit/J), 0 at reset
+                 "state" (state=True)             float32 (*b, S)   the global state
     action       flat:     (g, "action")          int64 (*b, n)   Categorical, mask attached
                  factored: (g, d, "action")       int64 (*b, n)   Categorical(n_d), mask attached
     reward       team:      (g, "reward")         float32 (*b, n, 1)   E^effi (bit/J), shared
                  decisions: (g, d, "reward")      float32 (*b, n, 1)   r^d (units in modes.py)
     done         "done", "terminated", "truncated"             bool (*b, 1)
                  (g, "done"), (g, "terminated"), (g, "truncated")  bool (*b, n, 1)
+
+The global state (``state=True``; what a centralised critic or a QMIX mixer reads) is the
+concatenation of every agent's observation, leaders first, each agent's vector in agent order:
+``S = M F_L + N F_F`` (paper scale, features: 3 x 179 + 9 x 199 = 2328). It carries nothing an
+observation does not, only all of them at once; ``state=False`` (the default) leaves it out.
 
 Defaults are what a standard multi-agent algorithm learns with: ``obs="features"``,
 ``actions="factored"`` (uniform exploration over a flat leader action returns to the depot
@@ -72,6 +78,7 @@ class RLDCTorchEnv(EnvBase):
         actions: ``"factored"`` (default) or ``"flat"``.
         invalid: ``"raise"`` (default) or ``"refuse"``.
         rewards: the per-decision rewards group read in ``decisions`` mode (``"paper"``).
+        state: also return the root ``"state"`` entry, the global state (module docstring).
     """
 
     batch_locked = True
@@ -88,7 +95,11 @@ class RLDCTorchEnv(EnvBase):
         actions: str = "factored",
         invalid: str = "raise",
         rewards: str = "paper",
+        state: bool = False,
     ):
+        if not isinstance(state, bool):
+            raise ValueError(f"state={state!r}: must be true or false")
+        self.with_state = state
         self.obs_mode, self.reward_mode, self.action_layout, self.invalid, self.rewards_group = (
             modes.check_face_options(obs, reward, actions, invalid, rewards)
         )
@@ -169,9 +180,14 @@ class RLDCTorchEnv(EnvBase):
                 {k: Categorical(2, shape=gshape(g, 1), dtype=torch.bool) for k in _DONE},
                 shape=gshape(g),
             )
+        extra = {}
+        if state:
+            n_state = sum(n_g[g] * obs_groups[g]["observation"].shape[-1] for g in GROUPS)
+            extra["state"] = Unbounded(shape=(*lead, n_state), dtype=torch.float32)
         self.observation_spec = Composite(
-            **obs_groups, ee=Unbounded(shape=(*lead, 1), dtype=torch.float32), shape=lead
-        )
+            **obs_groups, ee=Unbounded(shape=(*lead, 1), dtype=torch.float32), **extra,
+            shape=lead,
+        )  # fmt: skip
         self.action_spec = Composite(**act_groups, shape=lead)
         self.reward_spec = Composite(**rew_groups, shape=lead)
         self.done_spec = Composite(
@@ -251,6 +267,10 @@ class RLDCTorchEnv(EnvBase):
             out["terminated"] = torch.zeros_like(g_trunc)
             out["truncated"] = g_trunc.clone()
             groups[g] = TensorDict(out, batch_size=gs)
+        if self.with_state:
+            B = observations["leader"].shape[0]
+            flat = [observations[g].reshape(B, -1) for g in GROUPS]
+            groups["state"] = self._to_torch(np.concatenate(flat, axis=-1, dtype=np.float32))
         # No device argument: the tensors are already on self.device, and TensorDict(device=...)
         # would re-dispatch every leaf (a few times the cost of this whole conversion on B = 1).
         return TensorDict(

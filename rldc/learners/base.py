@@ -195,6 +195,12 @@ class LearnerConfig:
         _real("epsilon_decay", self.epsilon_decay, lambda v: 0.0 <= v <= 1.0,
               "a fraction of the budget in [0, 1]")  # fmt: skip
 
+    def check_run(self, c: dict[str, Any]) -> None:
+        """Checks of these settings against the rest of the run config ``c`` (validated but for
+        the learner): e.g. an on-policy rollout that must divide ``train.episodes``. Raises one
+        ``ValueError`` ``<dotted key>=<value>: must be <allowed>`` (the full key, ``learner.``
+        included). Default: nothing to check."""
+
     def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
         """The learner factory: ``factory(decision, sim)`` builds one decision's learner and
         ``factory.state_fn(obs, sim, role)`` gives the states it reads. ``rng`` is the learners'

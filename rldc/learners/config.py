@@ -155,6 +155,7 @@ class DistilledConfig(LearnerConfig):
 #: first use of :data:`LEARNERS`, so that importing this module stays free of torch.
 OWN_FILE: dict[str, str] = {
     "expert": "rldc.learners.expert:ExpertConfig",
+    "mappo": "rldc.learners.mappo:MAPPOConfig",
 }
 
 

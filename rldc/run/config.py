@@ -177,6 +177,10 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
         raise ConfigError(f"learner.{err}") from None
     check_plan(c)
     sc = scenario_from_cfg(c)
+    try:
+        lc.check_run(c)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     if sc.K < 1:  # a Scenario may hold no devices (the simulator's edge case), a run may not
         _fail("env.K", sc.K, "an integer >= 1 in a run (without devices no task is ever served)")
     if isinstance(lc, DistilledConfig):
