@@ -315,7 +315,7 @@ Produced by `{cmd}` on {mach}.
 the lowest block median is shown, which keeps other processes on the shared cores out of the
 numbers (actions are drawn outside the timed region; the first 10 slots are warm-up). Load
 average when the run started: {load}. "loop ref" is the fastest time of
-`rldc.envs.reference.reference_from_record` for one environment of the same slot, the plain
+`tests/oracles/reference.py: reference_from_record` for one environment of the same slot, the plain
 Python-loop reference of the service part of a slot (serving, SINR, offloading, processing, every
 energy, E^effi); it does strictly less work than `step` (no moves, masks or demand draw), so the
 ratio understates the core's advantage. "equal" says the reference reproduced the record (rtol

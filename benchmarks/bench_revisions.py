@@ -137,7 +137,7 @@ def worker_speed(out: Path) -> None:
 
 def _tabular_speed() -> float:
     """Training env-slots/s of tabular RLDC (printed states, shared tables, B = 16), as the run's
-    own summary reports it (``slots_per_s``), through the CLI of this revision."""
+    own summary reports it (``slots_per_s``), through the CLI of the checked-out revision."""
     with tempfile.TemporaryDirectory() as tmp:
         mod = "rldc.cli.train" if Path("rldc/cli/train.py").exists() else "rldc.train"
         over = ["learner=tabular", "train.batch_envs=16", "train.episodes=6", "eval.every=100",

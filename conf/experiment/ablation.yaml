@@ -19,7 +19,7 @@ eval:
 
 hydra:
   sweep:
-    subdir: ${hydra.job.num}_${algo.name},seed=${seed}
+    subdir: ${hydra.job.num}_${algo.name}+seed-${seed}  # no "=" or ",": it pastes into train.resume=
   sweeper:
     params:
       env.K: 500  # Table I (replaces fig2's list)

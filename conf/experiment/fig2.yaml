@@ -6,7 +6,7 @@
 #   rldc-train -m experiment=fig2 learner=dqn      # the deep variant
 #   python scripts/plot.py runs/sweeps/fig2
 # K is listed heaviest first so the longest jobs start first (the figure sorts the axis).
-# Budget: within 30 minutes on 2 cores (measured 11.5 min; docs/experiments.md).
+# Budget: within 30 minutes on 2 cores (measured 17.8 min one job at a time; docs/results.md).
 defaults:
   - override /hydra/launcher: local
 

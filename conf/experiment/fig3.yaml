@@ -3,7 +3,7 @@
 # baselines, 3 training seeds per point: 7 x 3 x 3 = 63 runs.
 #   rldc-train -m experiment=fig3                  # add learner=dqn for the deep variant
 #   python scripts/plot.py runs/sweeps/fig3
-# The budget is Fig. 2's (fig2.yaml); measured 6.1 min on 2 cores (docs/experiments.md).
+# The budget is Fig. 2's (fig2.yaml); measured 19.5 min one job at a time (docs/results.md).
 defaults:
   - fig2
   - _self_

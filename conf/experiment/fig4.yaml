@@ -5,7 +5,7 @@
 # 10 x 3 x 3 = 90 runs.
 #   rldc-train -m experiment=fig4                  # add learner=dqn for the deep variant
 #   python scripts/plot.py runs/sweeps/fig4
-# Budget: within 30 minutes on 2 cores (measured 6.9 min; docs/experiments.md).
+# Budget: within 30 minutes on 2 cores (measured 19.6 min one job at a time; docs/results.md).
 defaults:
   - fig2
   - _self_

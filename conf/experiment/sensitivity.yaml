@@ -1,5 +1,5 @@
 # @package _global_
-# Sensitivity of the no-swarm baseline's readings (issue 10; docs/experiments.md): a factorial
+# Sensitivity of the no-swarm baseline's readings (docs/experiments.md): a factorial
 # over env.no_swarm_mode (D15) x demand regime (env=paper, env=capacity_bound) x fixed policy
 # (algo=random, algo=greedy) x env.follower_motion x env.l_over_q, 3 seeds:
 # 3 x 2 x 2 x 2 x 3 x 3 = 216 runs of fixed policies (no learning: 1 episode played, then 10

@@ -1,5 +1,5 @@
 # @package _global_
-# Sensitivity, the deep RLDC arm (issue 10): the best deep RLDC configuration of docs/deep.md
+# Sensitivity, the deep RLDC arm: the best deep RLDC configuration of docs/deep.md
 # trained at a quick budget (16 environments x 20 episodes x 100 slots = 32,000 env-slots per run)
 # on the cells that matter: both demand regimes x the three systems (algo=rldc learns DC,
 # algo=fixed_swarm keeps every follower in its swarm (DC = stay), algo=no_swarm under the default

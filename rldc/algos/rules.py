@@ -1,7 +1,7 @@
 """Fixed (non-learned) policies for each decision, vectorised over (B, agents).
 
 Each rule maps (observation, rng) to an int array of actions; masks are always respected.
-These are the baselines' and ablations' building blocks (spec section 9, issue 5 ablations).
+These are the baselines' and ablations' building blocks (spec section 9, the ablations).
 """
 
 from __future__ import annotations
@@ -142,8 +142,8 @@ def ft_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.
 
 
 def ft_myopic(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.int64]:
-    """The first-round greedy FT: scores the cells around the follower's current cell, blind
-    to its leader's move (kept for comparison)."""
+    """The myopic greedy FT (``algo.ft=myopic``): scores the cells around the follower's current
+    cell, blind to its leader's move (a baseline for the anticipating rule)."""
     n = obs["mask_ft"].shape[-1]
     score = _neighbour_demand(sim, obs["follower_cell"], sim.Gc, 1, obs["cell_devices"], n)
     return _masked_argmax(score.astype(float), obs["mask_ft"], rng)

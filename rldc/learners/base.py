@@ -79,7 +79,7 @@ class RunContext(Protocol):
         ...
 
     def wall(self) -> float:
-        """Training wall seconds so far, over every session of the run."""
+        """Training wall seconds so far, summed over the run's start and every resume."""
         ...
 
 
