@@ -127,7 +127,7 @@ BAD = {  # one out-of-range value per setting of every learner kind
     "validation_episodes": -1, "validation_first": -1, "shard": 0, "workers": 0,
     "engine": "spark",
     "critic": "central", "rollout_episodes": 0, "minibatch": 0, "clip": 1.0, "entropy": -0.1,
-    "gae_lambda": 1.5, "critic_coef": 0.0,
+    "gae_lambda": 1.5, "critic_coef": 0.0, "mixer": "sum", "mixing_embed": 0,
 }  # fmt: skip
 
 

@@ -156,6 +156,7 @@ class DistilledConfig(LearnerConfig):
 OWN_FILE: dict[str, str] = {
     "expert": "rldc.learners.expert:ExpertConfig",
     "mappo": "rldc.learners.mappo:MAPPOConfig",
+    "qmix": "rldc.learners.qmix:QMIXConfig",
 }
 
 

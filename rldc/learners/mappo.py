@@ -131,7 +131,7 @@ def build_mappo(env: Any, cfg: MAPPOConfig) -> tuple[Any, dict, dict, dict, dict
     hs = heads(env)
     groups = list(dict.fromkeys(g for g, _ in hs))
     if cfg.critic == "centralised":
-        require_state(env, "learner.critic", cfg.critic)
+        require_state(env, "learner.critic", cfg.critic, "decentralised")
     nets, actors = {}, []
     for g, d in hs:
         n = env.full_action_spec[g, d, "action"].space.n

@@ -56,12 +56,11 @@ def make_face(scenario: Any, batch_envs: int, seed: int, state: bool) -> RLDCTor
     )  # fmt: skip
 
 
-def require_state(env: Any, key: str, value: str) -> None:
-    """A centralised critic or a QMIX mixer reads the face's global ``state``: one line if the
-    face has none."""
+def require_state(env: Any, key: str, value: str, instead: str) -> None:
+    """A centralised critic or a QMIX mixer reads the face's global ``state``: one line naming
+    ``key`` and its alternative ``instead`` if the face has none."""
     if "state" not in env.observation_spec.keys():
-        _bad(key, value, "decentralised (or vdn) on a face without a global state "
-             "(RLDCTorchEnv(state=False))")  # fmt: skip
+        _bad(key, value, f"{instead} on a face without a global state (RLDCTorchEnv(state=False))")
 
 
 def check_hidden(key: str, h: Any) -> None:
@@ -293,6 +292,28 @@ class FaceTrainer:
 def _crossed(episodes: int, k: int, every: int) -> bool:
     """The last rollout (k episodes, ending at ``episodes``) crossed a multiple of ``every``."""
     return episodes // every > (episodes - k) // every
+
+
+def td_state(td: Any) -> dict[str, Any]:
+    """A TensorDict as plain data a checkpoint keeps: its leaves by nested key and the batch
+    size of every nested TensorDict (:func:`td_from_state` rebuilds it)."""
+    from tensordict import TensorDictBase
+
+    subs = {k: list(v.batch_size) for k, v in td.items(True) if isinstance(v, TensorDictBase)}
+    leaves = {k if isinstance(k, tuple) else (k,): v for k, v in td.items(True, True)}
+    return {"batch": list(td.batch_size), "subs": subs, "leaves": leaves}
+
+
+def td_from_state(d: dict[str, Any]) -> Any:
+    from tensordict import TensorDict
+
+    td = TensorDict({}, batch_size=d["batch"])
+    for k, b in sorted(d["subs"].items(), key=lambda kv: len(kv[0]) if isinstance(kv[0], tuple)
+                       else 1):  # fmt: skip
+        td.set(k, TensorDict({}, batch_size=b))
+    for k, v in d["leaves"].items():
+        td.set(k, v)
+    return td
 
 
 def total_params(modules: list[nn.Module]) -> list[nn.Parameter]:
