@@ -55,8 +55,10 @@ class MAPPOConfig(LearnerConfig):
     entropy: float = 0.01  # entropy bonus coefficient
     gae_lambda: float = 0.95
     critic_coef: float = 0.5  # weight of the critic's loss
-    grad_clip: float = 1.0  # max global gradient L2 norm (inf: no clipping)
-    reward_scale: float = 0.01  # rewards (bit/J) are multiplied by this
+    grad_clip: float = 10.0  # max global gradient L2 norm (inf: no clipping)
+    # Rewards (bit/J) are multiplied by this: greedy's ~900 bit/J give returns of ~9 at
+    # sigma = 0.9, so the critics' loss does not dominate the one clip of all the gradients.
+    reward_scale: float = 0.001
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, tuple):
