@@ -172,3 +172,15 @@ def test_resume_after_a_kill_gives_identical_numbers(tmp_path: Path) -> None:
     for key in ("eval_ee", "eval_history", "train_slots", "greedy_ee", "rollouts"):
         assert b[key] == a[key], key
     assert same_metrics(cut, full)
+    tags = {ln.split(",")[1] for ln in (full / "metrics.csv").read_text().splitlines()[1:]}
+    families = ("charts/", "losses/", "eval/", "eval_record/", "grad_norm/", "hparam/")
+    assert all(t.startswith(families) for t in tags), sorted(tags)
+    assert {"eval/ee", "eval/greedy_ee", "eval_record/return_rate", "charts/sps"} <= tags
+    assert set(a["eval_record"]) == set(a["greedy_record"]) and a["eval_record"]
+
+
+def test_the_tags_are_the_run_systems() -> None:
+    import rldc.learners.torchrl_parts as P
+    from rldc.run import metrics as M
+
+    assert (P.EVAL_EE, P.EE_EPISODE, P.SPS, P.EVAL) == (M.EVAL_EE, M.EE_EPISODE, M.SPS, M.EVAL)

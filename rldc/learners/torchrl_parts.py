@@ -40,6 +40,7 @@ T_UPDATE = "charts/update_s"  # wall of the unit's update (s)
 EVAL_EE = "eval/ee"  # rldc.run.metrics.EVAL_EE (a test holds them equal)
 T_GREEDY = "eval/greedy_ee"  # greedy on the same evaluation episodes
 T_RATIO = "eval/ratio_greedy"  # mean of the per-episode ratios to greedy
+EVAL = "eval_"  # rldc.run.metrics.EVAL: + record/... (the evaluation's per-slot means)
 
 
 def heads(env: Any) -> list[tuple[str, str]]:
@@ -230,6 +231,7 @@ class FaceTrainer:
             rng = self.streams.rules_rng(self.seed)
             res = ctx.evaluate(greedy_policy(self.esim, rng), {"rules": rng})
             self.state["greedy"] = [r["ee_mean"] for r in res]
+            self.state["greedy_record"] = _record_means(res)
             ctx.log(0, {T_GREEDY: float(np.mean(self.state["greedy"]))})
             self._evaluate(ctx)  # the untrained policy: the curve's start
 
@@ -259,11 +261,15 @@ class FaceTrainer:
 
     def _evaluate(self, ctx: Any) -> float:
         pol, rngs = self.policy(self.esim)
-        values = [r["ee_mean"] for r in ctx.evaluate(pol, rngs)]
+        res = ctx.evaluate(pol, rngs)
+        values = [r["ee_mean"] for r in res]
         v, g = np.asarray(values), np.asarray(self.state["greedy"])
         mean = float(v.mean())
-        ctx.log(self.global_step, {EVAL_EE: mean, T_RATIO: float((v / g).mean())})
+        record = _record_means(res)
+        ctx.log(self.global_step, {EVAL_EE: mean, T_RATIO: float((v / g).mean()),
+                                   **{EVAL + k: x for k, x in record.items()}})  # fmt: skip
         self.state["last_eval"] = values
+        self.state["last_record"] = record
         self.state["eval_history"].append([self.state["episode"], mean, self.global_step])
         self.state["eval_wall_s"].append(ctx.wall())
         return mean
@@ -279,6 +285,9 @@ class FaceTrainer:
             "train_slots": st["env_slots"],
             "rollouts": st["unit"],
             "wall_by_phase_s": st["walls"],
+            # what the policies do per slot on the evaluation episodes (record/... means)
+            "eval_record": st.get("last_record", {}),
+            "greedy_record": st.get("greedy_record", {}),
         }
         if v.size and g.size == v.size:
             out["greedy_ee"] = [float(x) for x in g]
@@ -287,6 +296,12 @@ class FaceTrainer:
             out["ratio_greedy"] = float((v / g).mean())  # mean of per-episode ratios
             out["ratio_greedy_ci95"] = ctx.ci95((v / g).tolist())
         return out
+
+
+def _record_means(results: list[dict[str, Any]]) -> dict[str, float]:
+    """Means over evaluation episodes of each episode's ``record/...`` per-slot means."""
+    keys = results[0]["record"] if results else {}
+    return {k: float(np.mean([r["record"][k] for r in results])) for k in keys}
 
 
 def _crossed(episodes: int, k: int, every: int) -> bool:
