@@ -1,4 +1,4 @@
-"""The training loop learns what it should (issue 9): rewards by hand, a spy learner through the
+"""The training loop learns what it should: rewards by hand, a spy learner through the
 coordinator, the epsilon schedule, evaluation isolation, Algorithm 1's information order."""
 
 from __future__ import annotations

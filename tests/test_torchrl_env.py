@@ -20,7 +20,7 @@ def small(**kw) -> Scenario:
     return Scenario(K=100, T=T, **kw)
 
 
-LEGACY = {"obs": "printed", "actions": "flat", "invalid": "refuse"}  # the face before issue 12
+LEGACY = {"obs": "printed", "actions": "flat", "invalid": "refuse"}  # the PettingZoo defaults
 
 
 def make(B: int = 1, seed: int | None = 0, **kw) -> RLDCTorchEnv:
