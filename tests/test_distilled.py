@@ -1,12 +1,11 @@
-"""``learner=distilled``: heads fitted offline by scripts/rollout_distil.py, played by the app.
-Its evaluation equals the script's own evaluation of the same heads (the same seeds and streams,
-another code path: the script's coordinator against the app's factory); bad heads settings fail
-with the key."""
+"""``learner=distilled``: fitted heads (a ``heads.pt``, as ``learner=expert`` writes in its run
+directory) played by the app. Their evaluation equals the expert run's own evaluation of the same
+heads (the same seeds and streams, another code path: the expert's policy against the app's
+factory); bad heads settings fail with the key."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,45 +15,42 @@ from rldc.learners.config import DistilledConfig
 from rldc.run.config import ConfigError, validate
 from rldc.run.experiment import evaluate_run, train
 
-from .conftest import load_script
-
-ENV = ["M=2", "N=4", "K=60", "W=900.0", "T=10"]  # env=tiny with train.slots=10
-
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory) -> dict[str, Path]:
-    """Three fitted runs on the tiny scenario: LT + FT heads (with the rule block), an LT head
-    without it, and an LT ensemble of 3 members; each evaluated by the script on evaluation
-    episodes 0-1 at margins 0 and 1e12."""
-    mod = load_script("rollout_distil")
+    """Two one-round expert runs on the tiny scenario (env=tiny, train.slots=10), evaluated by
+    themselves on evaluation episodes 0-1 at margin 0: LT + FT heads (with the rule block), and
+    an LT ensemble of 3 members; and a hand-made LT head without the rule block."""
+    import torch
+
+    from rldc.envs.features import FeatureEncoder
+    from rldc.learners.distilled import AdvantageHead
+    from rldc.model.scenario import Scenario
+    from rldc.sim.simulator import Simulator
+
     root = tmp_path_factory.mktemp("distil")
-    runs = {"ltft": (["--plan", "lt", "ft"], root / "ltft"),
-            "norule": (["--plan", "lt", "--no-rule"], root / "norule"),
-            "ens": (["--plan", "lt", "--members", "3"], root / "ens")}  # fmt: skip
-    old = sys.argv
-    try:
-        for extra, out in runs.values():
-            base = ["rollout_distil.py", *ENV, "--seed", "2", "--episodes", "2", "--mc", "2",
-                    "--horizon", "2", "--epochs", "2", "--eval-episodes", "2", "--out", str(out),
-                    *extra]  # fmt: skip
-            sys.argv = [*base, "--margins", "0"]
-            mod.main()
-            sys.argv = [*base, "--evaluate", "0", "2", "--margins", "0", "1e12"]
-            mod.main()
-    finally:
-        sys.argv = old
-    return {k: out for k, (_, out) in runs.items()}
+    runs = {"ltft": {"decisions": ["lt", "ft"]}, "ens": {"decisions": ["lt"], "members": 3}}
+    for name, extra in runs.items():
+        cfg = {"env": {"M": 2, "N": 4, "K": 60, "W": 900.0}, "train": {"slots": 10},
+               "learner": {"kind": "expert", "rounds": 1, "layouts": 2, "shard": 2,
+                           "label_slots": 2, "mc": 2, "horizon": 2, "epochs": 2, **extra},
+               "eval": {"episodes": 2}, "progress": "off", "tensorboard": False}  # fmt: skip
+        train(cfg, root / name)
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=10)
+    enc = FeatureEncoder(Simulator(sc, batch_size=1, seed=0))
+    (root / "norule").mkdir()
+    head = AdvantageHead(enc.dims["lt"], sc.action_counts["lt"], 8, seed=0, rule=False)
+    torch.save({"lt": head.state_dict()}, root / "norule" / "heads.pt")
+    return {**{k: root / k for k in runs}, "norule": root / "norule"}
 
 
-def _script_scores(run: Path, margin: str) -> list[float]:
-    return json.loads((run / "eval_0_2.json").read_text())[margin]["scores"]
+def _own(run: Path, key: str = "eval_ee") -> list[float]:
+    return json.loads((run / "summary.json").read_text())[key]
 
 
-@pytest.mark.parametrize(
-    "run, learn", [("ltft", ("lt", "ft")), ("norule", ("lt",)), ("ens", ("lt",))]
-)
-def test_app_evaluation_equals_the_scripts(make_cfg, fitted, tmp_path, run, learn) -> None:
-    """The app's evaluation of the heads (margin 0: their argmax) equals the script's; at an
+@pytest.mark.parametrize("run, learn", [("ltft", ("lt", "ft")), ("ens", ("lt",))])
+def test_app_evaluation_equals_the_expert_runs(make_cfg, fitted, tmp_path, run, learn) -> None:
+    """The app's evaluation of the heads (margin 0: their argmax) equals the expert's; at an
     unreachable margin (learner.anchor) it is greedy's. The evaluation follows a training
     episode, so it also catches heads that change in training (update must learn nothing), and
     the app's inputs missing the rule block (or adding it to a head fitted without), and an
@@ -64,15 +60,15 @@ def test_app_evaluation_equals_the_scripts(make_cfg, fitted, tmp_path, run, lear
     c = validate(make_cfg("algo=distilled", "learner=distilled", "train.episodes=1",
                           "eval.every=1", *over))  # fmt: skip
     summary = train(c, tmp_path / "run")
-    np.testing.assert_allclose(summary["eval_ee"], _script_scores(heads, "0.0"), rtol=1e-12)
-    greedy = json.loads((heads / "eval_0_2.json").read_text())["greedy_scores"]
+    np.testing.assert_allclose(summary["eval_ee"], _own(heads), rtol=1e-12)
+    greedy = _own(heads, "greedy_ee")
     assert not np.allclose(summary["eval_ee"], greedy)  # the heads changed something
     c = validate(make_cfg("algo=distilled", "learner=distilled", "train.episodes=1",
                           "eval.every=1", "learner.anchor=1e12", *over))  # fmt: skip
     np.testing.assert_allclose(train(c, tmp_path / "anchored")["eval_ee"], greedy, rtol=1e-12)
     # rldc-eval of the saved run plays the same heads again
     ev = evaluate_run(tmp_path / "run", episodes=2)["eval_ee"]
-    np.testing.assert_allclose(ev, _script_scores(heads, "0.0"), rtol=1e-12)
+    np.testing.assert_allclose(ev, _own(heads), rtol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -108,7 +104,7 @@ def test_heads_setting_required_and_file_checked(make_cfg, tmp_path) -> None:
         DistilledConfig()
     junk = tmp_path / "heads.pt"
     junk.write_text("not a torch file")
-    with pytest.raises(ConfigError, match=r"learner\.heads=.*: not a heads\.pt of scripts/"):
+    with pytest.raises(ConfigError, match=r"learner\.heads=.*: not a heads\.pt "):
         validate(make_cfg("algo=distilled", "learner=distilled", f"learner.heads={tmp_path}"))
 
 

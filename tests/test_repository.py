@@ -155,8 +155,7 @@ def test_the_build_lists_every_package_and_ships_conf_as_rldc_conf() -> None:
     assert not (REPO / "rldc" / "conf").exists()  # it would shadow the mapping in a clone
 
 
-# rollout_distil.py is a study on its way into the package; every other script is a thin CLI.
-_LONG_SCRIPTS = {"rollout_distil.py"}
+_LONG_SCRIPTS: set[str] = set()  # every script is a thin CLI
 
 
 def test_scripts_are_thin_command_lines() -> None:

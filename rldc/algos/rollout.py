@@ -32,7 +32,7 @@ short horizon, so short rollouts would send leaders home for the cheap slot.
 :meth:`RolloutPlanner.improve` is one step of policy iteration on top of the base policy: every
 agent's best change whose paired gain exceeds twice its standard error (over the ``mc`` futures)
 is applied. :meth:`RolloutPlanner.gains` returns every candidate's mean gain, which
-``scripts/rollout_distil.py`` regresses (approximate policy iteration with rollouts).
+``learner=expert`` regresses (approximate policy iteration with rollouts, :mod:`rldc.algos.labels`).
 """
 
 from __future__ import annotations

@@ -126,17 +126,17 @@ def heads_file(path: str | Path) -> Path:
 
 @dataclass
 class DistilledConfig(LearnerConfig):
-    """Distilled RLDC (docs/comparison.md): heads of a learned advantage over greedy, fitted
-    offline by ``scripts/rollout_distil.py`` and played here (:mod:`rldc.learners.distilled`).
+    """Distilled RLDC (docs/expert.md): heads of a learned advantage over greedy, fitted by a
+    ``learner=expert`` run and played here (:mod:`rldc.learners.distilled`).
     ``anchor`` is the acting margin (bit/J over the planner's horizon; 0: the heads' argmax)."""
 
     kind: str = "distilled"
-    heads: str = ""  # a heads.pt of scripts/rollout_distil.py, or its run directory
+    heads: str = ""  # a heads.pt, or the run directory of a learner=expert run
 
     def validate(self) -> None:
         super().validate()
         if not isinstance(self.heads, str) or not self.heads:
-            _bad("heads", self.heads, "the path of a heads.pt of scripts/rollout_distil.py")
+            _bad("heads", self.heads, "the path of a heads.pt (or a learner=expert run directory)")
         if not heads_file(self.heads).is_file():
             _bad("heads", self.heads, "an existing heads.pt (or a run directory holding one)")
 

@@ -1,6 +1,6 @@
 """Distilled RLDC: per-decision networks of a learned advantage over the greedy heuristic.
 
-``scripts/rollout_distil.py`` fits them: the rollout planner (:mod:`rldc.algos.rollout`) labels
+``learner=expert`` (:mod:`rldc.learners.expert`) fits them: the rollout planner labels
 every valid action of an agent with its paired gain over greedy's action (bit/J summed over the
 planner's horizon), and one :class:`AdvantageHead` per decision, shared by that decision's agents,
 regresses those gains on the agent's DQN features (:mod:`rldc.envs.features`) and, optionally,
@@ -8,9 +8,9 @@ the rule block (:func:`rldc.algos.advantage.rule_block`: what the gains are rela
 Acting needs no rollouts: an agent takes its head's argmax, or with ``learner.anchor`` = m > 0
 keeps greedy's action unless the best action's predicted gain beats greedy's by more than m.
 
-``learner=distilled learner.heads=<heads.pt>`` (:class:`DistilledFactory`) plays such heads in
-the app; the decisions without a head follow their rules (``algo=distilled``: greedy's). The
-heads do not learn in the app (``update`` is a no-op): they are fitted offline.
+``learner=distilled learner.heads=<heads.pt or an expert run>`` (:class:`DistilledFactory`) plays
+such heads; the decisions without a head follow their rules (``algo=distilled``: greedy's). The
+heads do not learn there (``update`` is a no-op): they were fitted by an expert run.
 """
 
 from __future__ import annotations
@@ -142,25 +142,6 @@ class AdvantageHead:
 
         return part(slice(0, cut)), part(slice(cut, None)) if cut < len(x) else np.nan
 
-    @classmethod
-    def join(cls, heads: list[AdvantageHead]) -> AdvantageHead:
-        """One head whose members are the networks of ``heads`` (in order), fitted apart on the
-        same targets: one-network heads of seeds ``member_seed(s, k)``, each fitted with fit
-        seed ``member_seed(f, k)``, join to exactly the ``len(heads)``-member head of seeds
-        (s, f) (what lets a script fit the members in parallel)."""
-        if not heads:
-            raise ValueError("join: no heads")
-        first = heads[0]
-        for h in heads[1:]:
-            if (h.n_in, h.n_actions, h.scale, h.rule) != (
-                first.n_in, first.n_actions, first.scale, first.rule,
-            ):  # fmt: skip
-                raise ValueError("join: the heads differ in inputs, actions, scale or rule")
-        out = cls.__new__(cls)
-        out.nets = [net for h in heads for net in h.nets]
-        out.scale, out.rule, out.pessimism = first.scale, first.rule, first.pessimism
-        return out
-
     def q_values(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Predicted gains over greedy (bit/J over the horizon); -inf where ``mask`` is False.
         With ``pessimism`` = kappa != 0 (and several members): the members' mean minus kappa
@@ -198,17 +179,17 @@ class AdvantageHead:
         for net, sd in zip(self.nets, [d["net"], *more]):
             net.load_state_dict(sd)
         self.scale = float(d["scale"])
-        if "rule" in d:  # saved by rollout_distil.py since the rule flag was recorded
+        if "rule" in d:  # files saved before the rule flag was recorded lack it
             self.rule = bool(d["rule"])
 
 
 def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
-    """The heads of a ``heads.pt`` (decision -> state_dict, as ``rollout_distil.py`` saves them),
+    """The heads of a ``heads.pt`` (decision -> state_dict, as ``learner=expert`` writes them),
     their widths read from the weights. ValueError when the file is missing or not such a file."""
     p = heads_file(path)
     if not p.is_file():
-        raise ValueError(f"heads={str(path)!r}: must be a heads.pt of scripts/rollout_distil.py "
-                         "(or its run directory); no such file")  # fmt: skip
+        raise ValueError(f"heads={str(path)!r}: must be a heads.pt (or the "
+                         "run directory of a learner=expert run); no such file")  # fmt: skip
     try:
         state = torch.load(p, weights_only=True)
         heads = {}
@@ -217,7 +198,7 @@ def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
             heads[d] = AdvantageHead(n_in, n_out, hidden, members=1 + len(sd.get("members", [])))
             heads[d].load_state_dict(sd)  # with its recorded rule flag, where there is one
     except Exception as err:  # noqa: BLE001 - pickle, key and shape errors alike: one line
-        raise ValueError(f"heads={str(path)!r}: not a heads.pt of scripts/rollout_distil.py "
+        raise ValueError(f"heads={str(path)!r}: not a heads.pt of fitted heads "
                          f"({type(err).__name__})") from None  # fmt: skip
     return heads
 
@@ -225,7 +206,7 @@ def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
 class DistilledFactory:
     """The learners of ``learner=distilled``: the heads of ``cfg.heads``, one per learned
     decision. A head reads the DQN features of its decision, followed by the rule block where
-    its input width says so (``rollout_distil.py --rule``, the default)."""
+    its input width says so (an expert run's heads always do)."""
 
     def __init__(self, cfg: DistilledConfig) -> None:
         self.cfg = cfg

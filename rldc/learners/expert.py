@@ -263,6 +263,21 @@ def fit_heads(
     return heads, mse
 
 
+HEADS = "heads.pt"  # the last fit's heads, in the run directory (learner=distilled plays them)
+
+
+def save_heads(heads: dict[str, dict], path: Any) -> None:
+    """Write the heads' state dicts as a ``heads.pt`` (what ``distilled.load_heads`` reads),
+    atomically: a temporary file in the same directory, then ``os.replace``."""
+    import os
+
+    import torch
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(heads, tmp)
+    os.replace(tmp, path)
+
+
 # ---------------------------------------------------------------------------- the trainer
 class ExpertTrainer:
     """The rounds of expert iteration as units of work (:class:`rldc.learners.base.Trainer`):
@@ -390,6 +405,7 @@ class ExpertTrainer:
             scalars[f"{T_LABELS}_{d}"] = float(m.any(axis=-1).sum())
             scalars[f"{T_GAIN}_{d}"] = float(np.maximum(best, 0.0).mean())
         st["heads"] = {d: h.state_dict() for d, h in heads.items()}
+        save_heads(st["heads"], ctx.out / HEADS)
         st["margin"] = self._choose_margin(ctx, heads)
         values = self._test(ctx)
         st["walls"]["evaluate"] += time.perf_counter() - t1
@@ -443,6 +459,7 @@ class ExpertTrainer:
             "planner_slots": st["planner_slots"],
             "rounds": len(st["eval_history"]),
             "margin": st["margin"],
+            "heads": HEADS if st["heads"] else None,  # learner=distilled learner.heads=<run>
             "wall_by_phase_s": st["walls"],
             "history": st["history"],
         }

@@ -61,9 +61,9 @@ def eval_stream_state(i: int, j: int) -> dict:
 
 
 def collect_rules_rng(seed: int, episode: int) -> np.random.Generator:
-    """The greedy rules' generator in episode ``episode`` of a distillation collection
-    (``scripts/rollout_distil.py``): one stream per episode, so the data do not depend on how
-    the episodes are split among processes; tagged apart from the planner's ``[seed, t, j]``."""
+    """The played policy's generator in collection episode ``episode`` of ``learner=expert``:
+    one stream per episode, so the labels do not depend on how the episodes are split among
+    processes; tagged apart from the planner's ``[seed, t, j]``."""
     return np.random.default_rng([seed, 1, episode, 0xC011])
 
 
