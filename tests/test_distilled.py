@@ -33,7 +33,8 @@ def fitted(tmp_path_factory) -> dict[str, Path]:
     for name, extra in runs.items():
         cfg = {"env": {"M": 2, "N": 4, "K": 60, "W": 900.0}, "train": {"slots": 10},
                "learner": {"kind": "expert", "rounds": 1, "layouts": 2, "shard": 2,
-                           "label_slots": 2, "mc": 2, "horizon": 2, "epochs": 2, **extra},
+                           "label_slots": 2, "mc": 2, "horizon": 2, "epochs": 2,
+                           "margins": [0.0], **extra},
                "eval": {"episodes": 2}, "progress": "off", "tensorboard": False}  # fmt: skip
         train(cfg, root / name)
     sc = Scenario(M=2, N=4, K=60, W=900.0, T=10)

@@ -68,20 +68,23 @@ class ExpertConfig(LearnerConfig):
 
     kind: str = "expert"
     rounds: int = 3  # collect-fit-evaluate cycles
-    layouts: int = 1000  # collection episodes per round (one device layout each)
-    label_slots: int = 4  # labelled slots per collection episode
-    decisions: list[str] = field(default_factory=lambda: ["lt", "dc", "ft"])  # learned
+    layouts: int = 4000  # collection episodes per round (one device layout each)
+    label_slots: int = 8  # labelled slots per collection episode
+    # learned decisions; DC and FT heads lose to greedy's rules on new layouts at this budget
+    # (docs/expert.md), so they follow the rules unless named here
+    decisions: list[str] = field(default_factory=lambda: ["lt"])
     horizon: int = 8  # planner horizon (slots)
-    mc: int = 4  # planner futures per label (>= 2: a paired SE)
+    mc: int = 8  # planner futures per label (>= 2: a paired SE)
     teacher: str = "observed"  # or "privileged" (TEACHERS)
     window: int = 0  # rounds of labels a fit reads (0: all rounds so far)
     hidden: int = 128  # width of a head's two hidden layers
     members: int = 1  # networks per head (a deep ensemble acting on their mean)
     epochs: int = 30  # passes over the labels per fit
-    margins: list[float] = field(default_factory=lambda: [0.0])  # chosen on validation
-    validation_episodes: int = 20  # evaluation episodes validation_first.. choose the margin
+    # acting margins (bit/J over the horizon) to choose from on the validation episodes
+    margins: list[float] = field(default_factory=lambda: [0.0, 25.0, 50.0, 100.0])
+    validation_episodes: int = 50  # evaluation episodes validation_first.. choose the margin
     validation_first: int = 1000
-    shard: int = 50  # collection episodes per unit of work (a checkpoint after each)
+    shard: int = 200  # collection episodes per unit of work (a checkpoint after each)
     workers: int = 1  # collection processes (labels identical for any number)
     engine: str = "local"  # "local" (processes) or "ray"
 

@@ -1,0 +1,91 @@
+"""Tables of ``learner=expert`` runs: one row a seed (docs/figures/expert_*.csv) and the rounds'
+curve (the ratio to greedy against rounds, env-slots and wall time), with Student-t intervals
+over seeds for the recipe and over episodes for each seed."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rldc.run.stats import mean_ci
+
+__all__ = ["COLUMNS", "expert_rows", "recipe_line", "round_rows", "write_csv"]
+
+#: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
+#: ratios to greedy on the same episodes (``ratio_ci95`` over episodes), ``ratio_of_means`` the
+#: ratio of the two means; ``wall_s`` the whole run, collection included.
+COLUMNS = ("seed", "expert", "greedy", "ratio", "ratio_ci95", "ratio_of_means", "better_in",
+           "episodes", "rounds", "margin", "wall_s", "env_slots", "planner_slots",
+           "command")  # fmt: skip
+
+
+def _summary(run: Path) -> dict[str, Any]:
+    path = Path(run) / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"{run}: no summary.json (not a finished run)")
+    s = json.loads(path.read_text())
+    if s.get("learner") != "expert" or "greedy_ee" not in s:
+        raise ValueError(f"{run}: not an evaluated learner=expert run")
+    return s
+
+
+def expert_rows(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """One row per run (:data:`COLUMNS`), in the order given."""
+    rows = []
+    for run in runs:
+        s = _summary(Path(run))
+        v, g = np.asarray(s["eval_ee"]), np.asarray(s["greedy_ee"])
+        r = v / g
+        rows.append({
+            "seed": s["seed"], "expert": float(v.mean()), "greedy": float(g.mean()),
+            "ratio": float(r.mean()), "ratio_ci95": mean_ci(r.tolist()).ci95 if r.size > 1 else "",
+            "ratio_of_means": float(v.mean() / g.mean()), "better_in": int((v > g).sum()),
+            "episodes": int(v.size), "rounds": s["rounds"], "margin": s["margin"],
+            "wall_s": float(s["wall_s"]), "env_slots": int(s["env_slots"]),
+            "planner_slots": int(s["planner_slots"]), "command": s.get("command", ""),
+        })  # fmt: skip
+    return rows
+
+
+def recipe_line(rows: list[dict[str, Any]]) -> str:
+    """The recipe over seeds: mean +- Student-t 95% half-width of the per-seed ratios."""
+    n = len(rows)
+    a = mean_ci([r["ratio"] for r in rows])
+    b = mean_ci([r["ratio_of_means"] for r in rows])
+    w = max(r["wall_s"] for r in rows) / 60.0
+    if n < 2:
+        return (f"1 seed: mean of per-episode ratios {a.mean:.3f}, ratio of means {b.mean:.3f} "
+                f"(no interval over seeds); run {w:.1f} min")  # fmt: skip
+    return (f"{n} seeds: mean of per-episode ratios {a.mean:.3f} +- {a.ci95:.3f}, ratio of "
+            f"means {b.mean:.3f} +- {b.ci95:.3f} (95% Student-t over seeds); longest run "
+            f"{w:.1f} min")  # fmt: skip
+
+
+def round_rows(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """The rounds' curve: per run and round, env-slots and wall time so far and the ratios."""
+    out = []
+    for run in runs:
+        s = _summary(Path(run))
+        slots = {int(r): int(n) for r, _, n in s["eval_history"]}
+        for h in s["history"]:
+            k = int(h["round"])
+            out.append({"seed": s["seed"], "round": k, "env_slots": slots.get(k, 0),
+                        "wall_s": float(h["wall_s"]), "ratio": h["eval/ratio_greedy"],
+                        "ratio_of_means": h["eval/ratio_of_means"],
+                        "margin": h["expert/margin"]})  # fmt: skip
+    return out
+
+
+def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
+    """Rows as CSV (the keys of the first row as the header)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)

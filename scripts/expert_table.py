@@ -1,0 +1,42 @@
+"""Per-seed table of learner=expert runs (rldc.analysis.expert): one row a run, the recipe's mean
+over seeds, and optionally the CSVs of docs/figures (per seed; per round).
+
+    python scripts/expert_table.py runs/expert/*/ --csv docs/figures/expert_paper.csv \\
+        --rounds docs/figures/expert_paper_rounds.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from rldc.analysis.expert import COLUMNS, expert_rows, recipe_line, round_rows, write_csv
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="run directories of learner=expert")
+    ap.add_argument("--csv", help="write the per-seed rows here")
+    ap.add_argument("--rounds", help="write the rounds' curve here")
+    args = ap.parse_args(argv)
+    try:
+        rows = expert_rows(args.runs)
+    except ValueError as err:
+        print(f"expert_table: {err}", file=sys.stderr)
+        return 2
+    shown = [c for c in COLUMNS if c != "command"]
+    print("| " + " | ".join(shown) + " |")
+    print("|" + "---|" * len(shown))
+    for r in rows:
+        print("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c])
+                                for c in shown) + " |")  # fmt: skip
+    print(recipe_line(rows))
+    if args.csv:
+        write_csv(rows, args.csv)
+    if args.rounds:
+        write_csv(round_rows(args.runs), args.rounds)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
