@@ -19,10 +19,7 @@ critic's loss is counted once per group (on the group's first decision).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
-
-import torch
-from torch import nn
+from typing import TYPE_CHECKING, Any
 
 from rldc.learners.base import LearnerConfig, _bad, _int_at_least, _one_of, _real
 from rldc.learners.torchrl_parts import (
@@ -34,6 +31,9 @@ from rldc.learners.torchrl_parts import (
     require_state,
     total_params,
 )
+
+if TYPE_CHECKING:  # torch is imported where it is used: the registry reads the settings only
+    from torch import nn
 
 __all__ = ["CRITICS", "MAPPOConfig", "MAPPOLearner", "MAPPOTrainer", "build_mappo", "group_gae"]
 
@@ -93,19 +93,23 @@ class MAPPOConfig(LearnerConfig):
         return MAPPOTrainer(self, c, scenario, streams, device)
 
 
-class _Shared(nn.Module):
+def _shared(net: nn.Module, n: int) -> nn.Module:
     """A centralised critic's value, the same for every agent of a group: one state -> one value
     broadcast to the group's n agents. Hand-written because TorchRL's ``MultiAgentMLP(
     centralized=True)`` centralises over one group's observations, and the face's two groups
     share one global state."""
+    from torch import nn
 
-    def __init__(self, net: nn.Module, n: int) -> None:
-        super().__init__()
-        self.net, self.n = net, n
+    class Shared(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.net, self.n = net, n
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        v = self.net(state)
-        return v.unsqueeze(-2).expand(*v.shape[:-1], self.n, 1)
+        def forward(self, state: Any) -> Any:
+            v = self.net(state)
+            return v.unsqueeze(-2).expand(*v.shape[:-1], self.n, 1)
+
+    return Shared()
 
 
 def group_gae(critic: Any, g: str, gamma: float, lmbda: float) -> Any:
@@ -127,6 +131,7 @@ def build_mappo(env: Any, cfg: MAPPOConfig) -> tuple[Any, dict, dict, dict, dict
     for any env with the face's key layout (``(g, d, "action")``, ``(g, d, "action_mask")``,
     ``(g, "observation")``, ``(g, "reward")``, and ``"state"`` for a centralised critic)."""
     from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torch import nn
     from torchrl.modules import MLP, MaskedCategorical, ProbabilisticActor
     from torchrl.objectives import ClipPPOLoss
 
@@ -151,7 +156,7 @@ def build_mappo(env: Any, cfg: MAPPOConfig) -> tuple[Any, dict, dict, dict, dict
             S = env.observation_spec["state"].shape[-1]
             mlp = MLP(in_features=S, out_features=1, num_cells=list(cfg.hidden),
                       activation_class=nn.Tanh)  # fmt: skip
-            critics[g] = TensorDictModule(_Shared(mlp, env.n_agents[g]), in_keys=["state"],
+            critics[g] = TensorDictModule(_shared(mlp, env.n_agents[g]), in_keys=["state"],
                                           out_keys=[(g, "state_value")])  # fmt: skip
         else:
             critics[g] = TensorDictModule(head_mlp(env, g, 1, cfg.hidden),
@@ -180,12 +185,16 @@ class MAPPOLearner:
     game in the tests): ``update(batch)`` is one PPO update on a rollout (B, T)."""
 
     def __init__(self, env: Any, cfg: MAPPOConfig) -> None:
+        import torch
+
         self.cfg = cfg
         self.policy, self.nets, self.critics, self.gae, self.losses = build_mappo(env, cfg)
         self.params = total_params(list(self.losses.values()))
         self.opt = torch.optim.Adam(self.params, lr=cfg.lr)
 
     def update(self, batch: Any) -> dict[str, float]:
+        import torch
+
         cfg = self.cfg
         for key in batch["next"].keys(True, True):
             if key[-1] == "reward":

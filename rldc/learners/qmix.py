@@ -18,10 +18,7 @@ a replay buffer (``TensorDictReplayBuffer``, ``buffer_size`` env-slots), then
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
-
-import torch
-from torch import nn
+from typing import TYPE_CHECKING, Any
 
 from rldc.learners.base import LearnerConfig, _bad, _int_at_least, _is_int, _one_of, _real
 from rldc.learners.torchrl_parts import (
@@ -35,6 +32,9 @@ from rldc.learners.torchrl_parts import (
     td_state,
     total_params,
 )
+
+if TYPE_CHECKING:  # torch is imported where it is used: the registry reads the settings only
+    from torch import nn
 
 __all__ = ["MIXERS", "QMIXConfig", "QMIXLearner", "QMIXTrainer", "build_qmix"]
 
@@ -91,24 +91,31 @@ class QMIXConfig(LearnerConfig):
         return QMIXTrainer(self, c, scenario, streams, device)
 
 
-class _Pack(nn.Module):
+def _pack(widths: list[int]) -> nn.Module:
     """Every head's action values and masks as one (*b, A, n_max) group ("agents"), padded with
     masked entries. Hand-written because ``QMixerLoss`` reads one action-value tensor of one
     group, and the face's factored decisions have different widths in two groups."""
+    import torch
+    from torch import nn
 
-    def __init__(self, widths: list[int]) -> None:
-        super().__init__()
-        self.widths, self.n = widths, max(widths)
+    class Pack(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.widths, self.n = widths, max(widths)
 
-    def forward(self, *xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        k = len(self.widths)
-        pad = [nn.functional.pad(v, (0, self.n - v.shape[-1])) for v in xs[:k]]
-        masks = [nn.functional.pad(m, (0, self.n - m.shape[-1]), value=False) for m in xs[k:]]
-        return torch.cat(pad, dim=-2), torch.cat(masks, dim=-2)
+        def forward(self, *xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            k, n = len(self.widths), self.n
+            pad = [nn.functional.pad(v, (0, n - v.shape[-1])) for v in xs[:k]]
+            masks = [nn.functional.pad(m, (0, n - m.shape[-1]), value=False) for m in xs[k:]]
+            return torch.cat(pad, dim=-2), torch.cat(masks, dim=-2)
+
+    return Pack()
 
 
 def pack_actions(td: Any, hs: list[tuple[str, str]]) -> None:
     """The heads' actions as the mixer group's (*b, A) ``("agents", "action")`` (heads' order)."""
+    import torch
+
     td.set((AGENTS, "action"), torch.cat([td[g, d, "action"] for g, d in hs], dim=-1))
 
 
@@ -142,7 +149,7 @@ def build_qmix(env: Any, cfg: QMIXConfig) -> tuple[Any, list, dict, Any, Any, An
     local = TensorDictSequential(
         *[TensorDictModule(nets[g, d], in_keys=[(g, "observation")],
                            out_keys=[(g, d, "action_value")]) for g, d in hs],
-        TensorDictModule(_Pack(widths),
+        TensorDictModule(_pack(widths),
                          in_keys=[(g, d, "action_value") for g, d in hs]
                          + [(g, d, "action_mask") for g, d in hs],
                          out_keys=[(AGENTS, "action_value"), (AGENTS, "action_mask")]),
@@ -176,6 +183,7 @@ class QMIXLearner:
     ``learn(n)`` takes n gradient steps on replayed minibatches."""
 
     def __init__(self, env: Any, cfg: QMIXConfig) -> None:
+        import torch
         from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
         from torchrl.data.replay_buffers.samplers import RandomSampler
         from torchrl.objectives import SoftUpdate
@@ -204,6 +212,8 @@ class QMIXLearner:
         self.rb.extend(batch.select(*keep).reshape(-1))
 
     def learn(self, steps: int) -> dict[str, float]:
+        import torch
+
         sums = {"losses/td": 0.0, "grad_norm/qmix": 0.0}
         for _ in range(steps):
             out = self.loss(self.rb.sample())
@@ -217,6 +227,8 @@ class QMIXLearner:
         return {k: v / steps for k, v in sums.items()} if steps else {}
 
     def state_dict(self) -> dict[str, Any]:
+        import torch
+
         n = len(self.rb)
         rows = td_state(self.rb.storage.get(torch.arange(n))) if n else None
         return {"loss": self.loss.state_dict(), "opt": self.opt.state_dict(), "rows": rows,

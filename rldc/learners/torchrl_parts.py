@@ -18,14 +18,18 @@ unlike the coordinator's followers), each decision by its head's argmax over the
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import nn
 
-from rldc.envs.torchrl import DECISIONS, GROUPS, RLDCTorchEnv
 from rldc.learners.base import _bad, _is_int
+from rldc.model.decisions import BY_ROLE as DECISIONS
+from rldc.model.decisions import ROLES as GROUPS
+
+if TYPE_CHECKING:  # torch is imported where it is used: the registry reads the settings only
+    from torch import nn
+
+    from rldc.envs.torchrl import RLDCTorchEnv
 
 __all__ = [
     "FaceTrainer", "HeadsPolicy", "check_face_run", "check_hidden", "head_mlp", "heads",
@@ -51,6 +55,8 @@ def heads(env: Any) -> list[tuple[str, str]]:
 
 def make_face(scenario: Any, batch_envs: int, seed: int, state: bool) -> RLDCTorchEnv:
     """The face the learners train on: features, team reward, factored masked actions."""
+    from rldc.envs.torchrl import RLDCTorchEnv
+
     return RLDCTorchEnv(
         scenario, batch_size=batch_envs, seed=seed, obs="features", reward="team",
         actions="factored", invalid="raise", state=state,
@@ -87,6 +93,7 @@ def check_face_run(c: dict[str, Any], kind: str, rollout_episodes: int) -> None:
 def head_mlp(env: Any, group: str, n_out: int, hidden: list[int]) -> nn.Module:
     """One network per (group, decision), shared by the group's agents: (*b, n, F) -> (*b, n,
     n_out)."""
+    from torch import nn
     from torchrl.modules import MultiAgentMLP
 
     return MultiAgentMLP(
@@ -132,9 +139,16 @@ class HeadsPolicy:
     def reset(self) -> None:
         pass
 
-    @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], epsilon: float = 0.0, guide: float = 0.0
             ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:  # fmt: skip
+        import torch
+
+        with torch.no_grad():
+            return self._act(obs), {}
+
+    def _act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        import torch
+
         lead, fol = self.features(obs)
         x = {"leader": torch.as_tensor(lead, device=self.device),
              "follower": torch.as_tensor(fol, device=self.device)}  # fmt: skip
@@ -143,7 +157,7 @@ class HeadsPolicy:
             mask = torch.as_tensor(obs[self._mask[d]], device=self.device)
             score = net(x[g]).masked_fill(~mask, -torch.inf)
             out[d] = score.argmax(-1).cpu().numpy().astype(np.int64)
-        return out, {}
+        return out
 
 
 def greedy_policy(sim: Any, rng: np.random.Generator) -> Any:
@@ -165,6 +179,8 @@ class FaceTrainer:
 
     def __init__(self, cfg: Any, c: dict[str, Any], scenario: Any, streams: Any, device: str,
                  state: bool) -> None:  # fmt: skip
+        import torch
+
         torch.set_num_threads(c["threads"])
         self.cfg, self.c, self.streams, self.device = cfg, c, streams, device
         self.seed = int(c["seed"])
@@ -236,6 +252,8 @@ class FaceTrainer:
             self._evaluate(ctx)  # the untrained policy: the curve's start
 
     def step(self, ctx: Any) -> dict[str, float]:
+        import torch
+
         u, st = self.done, self.state
         self.env.set_seed(self.streams.train_seed(self.seed, u * self.k))
         torch.manual_seed(unit_seed(self.seed, u))
