@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 from rldc.learners.base import LearnerConfig, _bad, _int_at_least, _is_int, _one_of, _real
 from rldc.learners.torchrl_parts import (
     FaceTrainer,
+    check_acting,
     check_face_run,
     check_hidden,
     head_mlp,
@@ -67,6 +68,7 @@ class QMIXConfig(LearnerConfig):
 
     def validate(self) -> None:
         super().validate()
+        check_acting(self)
         _one_of("mixer", self.mixer, MIXERS)
         for key in ("rollout_episodes", "mixing_embed", "batch_size", "buffer_size"):
             _int_at_least(key, getattr(self, key), 1)

@@ -70,6 +70,13 @@ def require_state(env: Any, key: str, value: str, instead: str) -> None:
         _bad(key, value, f"{instead} on a face without a global state (RLDCTorchEnv(state=False))")
 
 
+def check_acting(cfg: Any) -> None:
+    """The face learners act on their heads alone: a guide or an anchor would be ignored."""
+    for key in ("guide", "anchor"):
+        if getattr(cfg, key) != 0:
+            _bad(key, getattr(cfg, key), f"0 with learner={cfg.kind} (it acts on its heads alone)")
+
+
 def check_hidden(key: str, h: Any) -> None:
     if not isinstance(h, list) or not h or not all(_is_int(w) and w >= 1 for w in h):
         _bad(key, h, "a non-empty list of integers >= 1")
