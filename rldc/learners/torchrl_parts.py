@@ -189,7 +189,9 @@ class FaceTrainer:
         import torch
 
         torch.set_num_threads(c["threads"])
-        self.cfg, self.c, self.streams, self.device = cfg, c, streams, device
+        # The networks stay on the CPU whatever the run's device: the face's tensors are the
+        # numpy simulator's, on the CPU (the heads and the evaluation policy read them there).
+        self.cfg, self.c, self.streams, self.device = cfg, c, streams, "cpu"
         self.seed = int(c["seed"])
         tr = c["train"]
         self.B, self.T, self.k = int(tr["batch_envs"]), int(tr["slots"]), cfg.rollout_episodes
