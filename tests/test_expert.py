@@ -57,6 +57,9 @@ def test_labels_are_the_planners_gains_over_greedys_action() -> None:
         assert (cols["g"][~cols["m"].astype(bool)] == 0.0).all(), d
         assert cols["m"][np.arange(len(a))[:, None], np.arange(a.shape[1]), a].all(), d
         assert (cols["s"] >= 0).all() and (cols["g"] != 0).any(), d
+    # the episode stops after its last labelled slot (2 of T = 8, drawn from [0, 0, 5107])
+    last = np.sort(np.random.default_rng([0, 0, 5107]).choice(SC.T, 2, replace=False))[-1]
+    assert out["env_slots"] == last + 1
     assert out["planner_slots"] > out["env_slots"] > 0
 
 
@@ -243,9 +246,11 @@ def test_a_run_logs_its_rounds_and_resumes_mid_round_exactly(tmp_path: Path, mon
     full = train(json.loads(json.dumps(EXPERT)), tmp_path / "full")
     assert full["rounds"] == 2 and full["env_slots"] == full["train_slots"] > 0
     assert full["planner_slots"] > full["env_slots"]
-    assert full["ratio_greedy"] == pytest.approx(
-        np.mean(np.array(full["eval_ee"]) / np.array(full["greedy_ee"]))
-    )
+    v, g = np.array(full["eval_ee"]), np.array(full["greedy_ee"])
+    assert full["ratio_greedy"] == pytest.approx(np.mean(v / g))
+    assert full["ratio_of_means"] == pytest.approx(v.mean() / g.mean())
+    assert full["history"][-1][X.T_RATIO_OF_MEANS] == pytest.approx(v.mean() / g.mean())
+    assert full["history"][-1][X.T_RATIO] == pytest.approx(np.mean(v / g))
     assert set(full["wall_by_phase_s"]) == {"collect", "fit", "evaluate"}
     ev = EventAccumulator(str(tmp_path / "full")).Reload()
     tags = set(ev.Tags()["scalars"])
@@ -276,6 +281,54 @@ def test_a_run_logs_its_rounds_and_resumes_mid_round_exactly(tmp_path: Path, mon
     resumed = train(again, cut)
     for key in ("eval_ee", "greedy_ee", "eval_history", "env_slots", "planner_slots", "margin"):
         assert resumed[key] == full[key], key
+
+
+def test_a_window_fits_the_last_rounds_labels(tmp_path: Path, monkeypatch) -> None:
+    """window=1: the second fit reads the second round's rows only (the same rows an all-rounds
+    run collects in its second round: the first fits agree). Round 0 plays greedy, round 1 the
+    heads of round 0's fit (the planner's base policy too)."""
+    from rldc.run.checkpoint import load_checkpoint
+    from rldc.run.experiment import train
+
+    played = []
+    real = X.collect_shard
+
+    def collect(job):
+        played.append(None if job.build_policy is None else job.build_policy.args[0])
+        return real(job)
+
+    monkeypatch.setattr(X, "collect_shard", collect)
+    states = {}
+    for w in (0, 1):
+        c = json.loads(json.dumps(EXPERT))
+        c["learner"].update(window=w, margins=[0.0])
+        c["tensorboard"] = False
+        train(c, tmp_path / str(w))
+        states[w] = load_checkpoint(tmp_path / str(w) / "checkpoint.pt")[1]["expert"]["rounds"]
+    assert len(states[0]) == 2 and len(states[1]) == 1
+    assert played[:2] == [None, None] and all(p is not None for p in played[2:4])
+    assert set(played[2]) == {"lt", "ft"}  # the fitted heads' state dicts
+    for d in ("lt", "ft"):
+        np.testing.assert_array_equal(states[1][0][d]["x"], states[0][1][d]["x"])
+        assert not np.array_equal(states[0][0][d]["x"], states[0][1][d]["x"])
+
+
+def test_the_margin_is_the_best_on_the_validation_episodes() -> None:
+    """Each margin's policy is scored on the validation episodes (validation_first..); the best
+    score's margin is kept (here a made-up score peaking at margin 10)."""
+    cfg = X.ExpertConfig(decisions=["lt"], margins=[0.0, 10.0, 20.0], validation_episodes=3,
+                         validation_first=7)  # fmt: skip
+    tr = X.ExpertTrainer(cfg, {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, SC, S)
+    tr.esim = Simulator(SC, batch_size=1, seed=0)
+    asked = []
+
+    class Ctx:
+        def evaluate(self, pol, rngs, episodes, first):
+            asked.append((episodes, first))
+            return [{"ee_mean": -abs(pol.anchor - 10.0)}] * episodes
+
+    assert tr._choose_margin(Ctx(), {}) == 10.0
+    assert asked == [(3, 7)] * 3
 
 
 def test_the_greedy_round_is_greedy_and_decisions_off_the_algo_refused() -> None:
