@@ -78,6 +78,21 @@ def test_labels_identical_for_any_split_of_the_episodes() -> None:
     assert whole["planner_slots"] == sum(p["planner_slots"] for p in pooled)
 
 
+def test_ray_engine_gives_the_same_labels() -> None:
+    """learner.engine=ray (the optional ``[ray]`` extra; skipped without it): the shards as Ray
+    tasks on a local two-CPU instance give the one-process rows bit for bit."""
+    ray = pytest.importorskip("ray")
+    whole = collect_shard(_job([0, 1, 2]))
+    try:
+        pooled = X._Engine("ray", 2).map([_job([0]), _job([1, 2])])
+    finally:
+        ray.shutdown()
+    joined = join_rows([p["rows"] for p in pooled], ["lt", "ft"])
+    for d in ("lt", "ft"):
+        for c in COLS:
+            np.testing.assert_array_equal(whole["rows"][d][c], joined[d][c], err_msg=d + c)
+
+
 def test_the_futures_are_drawn_per_episode_and_per_future() -> None:
     sim = Simulator(SC, batch_size=1, seed=0)
     sim.reset(seed=3)
