@@ -179,6 +179,9 @@ class LearnerConfig:
     anchor: float = 0.0  # residual acting: keep the rule's action unless a Q beats it by > this
 
     def __post_init__(self) -> None:
+        for f in fields(self):  # list settings given as tuples ((256, 256)) read as lists
+            if isinstance(getattr(self, f.name), tuple):
+                setattr(self, f.name, list(getattr(self, f.name)))
         self.validate()
 
     def validate(self) -> None:

@@ -84,11 +84,6 @@ class DQNConfig(LearnerConfig):
     reward_norm: str = "rms"  # per-decision running-RMS reward scaling, or "none"
     checkpoint_replay: bool = True  # false: lean checkpoints (a resume restarts the replay empty)
 
-    def __post_init__(self) -> None:
-        if isinstance(self.hidden, tuple):  # (256, 256) reads as [256, 256]
-            self.hidden = list(self.hidden)
-        super().__post_init__()
-
     def validate(self) -> None:
         super().validate()
         h = self.hidden

@@ -88,12 +88,6 @@ class ExpertConfig(LearnerConfig):
     workers: int = 1  # collection processes (labels identical for any number)
     engine: str = "local"  # "local" (processes) or "ray"
 
-    def __post_init__(self) -> None:
-        for key in ("decisions", "margins"):
-            if isinstance(getattr(self, key), tuple):
-                setattr(self, key, list(getattr(self, key)))
-        super().__post_init__()
-
     def validate(self) -> None:
         super().validate()
         for key in ("rounds", "layouts", "label_slots", "horizon", "hidden", "members", "epochs",

@@ -61,11 +61,6 @@ class MAPPOConfig(LearnerConfig):
     # sigma = 0.9, so the critics' loss does not dominate the one clip of all the gradients.
     reward_scale: float = 0.001
 
-    def __post_init__(self) -> None:
-        if isinstance(self.hidden, tuple):
-            self.hidden = list(self.hidden)
-        super().__post_init__()
-
     def validate(self) -> None:
         super().validate()
         check_acting(self)

@@ -61,11 +61,6 @@ class QMIXConfig(LearnerConfig):
     grad_clip: float = 10.0  # max global gradient L2 norm (inf: no clipping)
     reward_scale: float = 0.01  # rewards (bit/J) are multiplied by this
 
-    def __post_init__(self) -> None:
-        if isinstance(self.hidden, tuple):
-            self.hidden = list(self.hidden)
-        super().__post_init__()
-
     def validate(self) -> None:
         super().validate()
         check_acting(self)
