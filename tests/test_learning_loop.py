@@ -518,7 +518,11 @@ def test_the_guide_is_the_greedy_algorithm() -> None:
     from omegaconf import OmegaConf
 
     from rldc.algos.coordinator import GUIDE_RULES
-    from rldc.cli.train import CONFIG_DIR
+    from rldc.cli.train import CONFIG_DIR, compose_config
 
-    greedy = OmegaConf.load(Path(CONFIG_DIR) / "algo" / "greedy.yaml")
+    for algo in ("greedy", "distilled", "rollout"):  # they select the rules, none restates them
+        text = (Path(CONFIG_DIR) / "algo" / f"{algo}.yaml").read_text()
+        rules = ("er:", "ap:", "dc:", "ft:", "td:")
+        assert not any(line.startswith(rules) for line in text.splitlines())
+    greedy = OmegaConf.to_container(compose_config(["algo=greedy"]).algo)
     assert GUIDE_RULES == {d: greedy[d] for d in DECISIONS}

@@ -56,6 +56,10 @@ def test_table_agrees_with_rules_rewards_and_config_schemas() -> None:
     assert {d: sorted(RULES[d]) for d in D.DECISIONS} == {
         d: sorted(D.SPECS[d].rules) for d in D.DECISIONS
     }
+    from rldc.algos import rules
+
+    defined = {n for n in vars(rules) if n.split("_")[0] in D.DECISIONS and n.count("_") == 1}
+    assert defined == {f"{d}_{r}" for d in D.DECISIONS for r in D.SPECS[d].rules}  # no orphans
     assert all(hasattr(R, D.SPECS[d].reward) for d in D.DECISIONS)
     assert tuple(R.MODES) == D.DECISIONS
     for schema in (AlgoConfig, RewardsConfig):

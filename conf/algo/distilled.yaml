@@ -1,11 +1,9 @@
 # The distilled heads act on LT (set algo.ft=learn etc. for the decisions your heads.pt holds);
-# every other decision follows the greedy heuristic's rules. Use with learner=distilled.
+# every other decision follows the greedy heuristic's rules (greedy_rules: GUIDE_RULES).
+# Use with learner=distilled.
 defaults:
   - algo_schema
+  - greedy_rules
+  - _self_
 name: distilled
-er: threshold
-ap: popularity
 lt: learn
-dc: stay
-ft: greedy
-td: greedy

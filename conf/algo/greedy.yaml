@@ -1,11 +1,8 @@
 # Myopic heuristic: densest neighbouring cells, popular placements, delegate when useful,
-# return on low battery.
+# return on low battery. Its rules are defined once, as GUIDE_RULES (rldc/algos/coordinator.py),
+# stored as the node greedy_rules.
 defaults:
   - algo_schema
+  - greedy_rules
+  - _self_
 name: greedy
-er: threshold
-ap: popularity
-lt: greedy
-dc: stay
-ft: greedy
-td: greedy

@@ -3,13 +3,9 @@
 # Needs train.batch_envs=1; a slot costs 8 batched steps of (candidates x mc) environments.
 defaults:
   - algo_schema
+  - greedy_rules  # the greedy heuristic's rules (GUIDE_RULES)
+  - _self_
 name: rollout
-er: threshold
-ap: popularity
-lt: greedy
-dc: stay
-ft: greedy
-td: greedy
 plan:
   decisions: [lt, dc, ft, td]
   horizon: 8

@@ -11,6 +11,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from rldc.model.decisions import DECISIONS, SPECS
 from rldc.sim.plan import planned_cells
 from rldc.sim.simulator import STEPS, Simulator
 
@@ -169,11 +170,8 @@ def td_greedy(sim: Simulator, obs: Obs, rng: np.random.Generator) -> NDArray[np.
     return np.where(useful & obs["mask_td"][..., 1], 1, 0)
 
 
+# The rule names are the vocabulary's (rldc.model.decisions: TABLE); each is the function
+# ``<decision>_<name>`` of this module (a name without its function fails at import).
 RULES: dict[str, dict[str, Rule]] = {
-    "er": {"random": er_random, "never": er_never, "threshold": er_threshold},
-    "ap": {"random": ap_random, "keep": ap_keep, "popularity": ap_popularity},
-    "lt": {"random": lt_random, "greedy": lt_greedy},
-    "dc": {"stay": dc_stay, "random": dc_random},
-    "ft": {"random": ft_random, "greedy": ft_greedy, "myopic": ft_myopic},
-    "td": {"always": td_always, "never": td_never, "random": td_random, "greedy": td_greedy},
+    d: {name: globals()[f"{d}_{name}"] for name in SPECS[d].rules} for d in DECISIONS
 }

@@ -60,9 +60,17 @@ def _jobs(threads: Any = 1) -> int:
 
 
 def install() -> None:
-    """Register the config schemas and the resolvers of the configs (idempotent):
-    ``rldc_dirname`` (run folder names) and ``rldc_jobs`` (the local launcher's n_jobs)."""
+    """Register the config schemas, the greedy heuristic's rules (``algo/greedy_rules``) and the
+    resolvers of the configs (idempotent): ``rldc_dirname`` (run folder names) and
+    ``rldc_jobs`` (the local launcher's n_jobs)."""
+    from hydra.core.config_store import ConfigStore
+
+    from rldc.algos.coordinator import GUIDE_RULES
+
     register_configs()
+    # The greedy heuristic's rules, defined once (GUIDE_RULES): algo=greedy, distilled and
+    # rollout select this node in their defaults lists instead of restating the rules.
+    ConfigStore.instance().store(group="algo", name="greedy_rules", node=dict(GUIDE_RULES))
     if not OmegaConf.has_resolver("rldc_dirname"):
         OmegaConf.register_new_resolver("rldc_dirname", _dirname)
     if not OmegaConf.has_resolver("rldc_jobs"):
@@ -92,7 +100,8 @@ def _composition_line(err: Exception) -> str:
     if m:
         group, _, choice = m.group(1).rpartition("/")
         opts = re.findall(r"^\t(\S+)$", text, flags=re.M)
-        avail = f" (available: {', '.join(o for o in opts if not o.endswith('_schema'))})"
+        hide = ("_schema", "_rules")  # ConfigStore nodes the yamls select, not choices
+        avail = f" (available: {', '.join(o for o in opts if not o.endswith(hide))})"
         return f"{group or choice}={choice}: no such option" + (avail if opts else "")
     m = re.search(r"Key '([^']+)' (?:is )?not in", text)
     if m:
@@ -340,6 +349,7 @@ def _task(cfg: DictConfig) -> float | None:
     """Train one run (or one sweep job) in Hydra's run or job directory."""
     from hydra.types import RunMode
 
+    from rldc.learners.base import TrainerError
     from rldc.run.checkpoint import CheckpointError
     from rldc.run.experiment import (
         Interrupted,
@@ -381,6 +391,9 @@ def _task(cfg: DictConfig) -> float | None:
         _refuse(err)
     except OSError as err:
         print(f"rldc-train: {os_error_line(err)}", file=sys.stderr)
+        sys.exit(1)
+    except TrainerError as err:
+        print(f"rldc-train: {err}", file=sys.stderr)
         sys.exit(1)
     ee = interval_text(summary["eval_ee_mean"], summary["eval_ee_ci95"], summary["eval_episodes"])
     budgets = summary.get("train_budgets", [])

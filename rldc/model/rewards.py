@@ -7,6 +7,7 @@ r^AP in tasks (bits / kappa).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -158,11 +159,18 @@ def decision_rewards(
     return out
 
 
+def check_mode(decision: str, mode: Any) -> str:
+    """``mode`` if it is one of the decision's reward modes (:data:`MODES`), else one ValueError
+    ``rewards.<decision>=<mode>: must be one of [...]`` (the one check of a reward mode)."""
+    if mode not in MODES[decision]:
+        raise ValueError(f"rewards.{decision}={mode!r}: must be one of {list(MODES[decision])}")
+    return mode
+
+
 def check_modes(modes: dict[str, str]) -> None:
     """Raise ValueError naming the first decision whose reward mode is unknown."""
-    for d, allowed in MODES.items():
-        if modes.get(d) not in allowed:
-            raise ValueError(f"rewards.{d}={modes.get(d)!r}: must be one of {list(allowed)}")
+    for d in MODES:
+        check_mode(d, modes.get(d))
 
 
 class APReward:
@@ -173,9 +181,7 @@ class APReward:
     """
 
     def __init__(self, batch: int, M: int, kappa: float, mode: str = "cumulative") -> None:
-        if mode not in AP_MODES:
-            raise ValueError(f"rewards.ap={mode!r}: must be one of {AP_MODES}")
-        self.mode, self.kappa = mode, kappa
+        self.mode, self.kappa = check_mode("ap", mode), kappa
         self.total = np.zeros((batch, M))
         self.since = np.zeros((batch, M))
 
