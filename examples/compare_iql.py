@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from torchrl_iql import config, train  # noqa: E402
 
-from rldc.analysis.stats import mean_ci  # noqa: E402
+from rldc.run.stats import mean_ci  # noqa: E402
 
 IQL_VARIANTS = {
     "TorchRL IQL (features, team, factored)": ["env.obs=features", "env.reward=team"],

@@ -14,8 +14,8 @@ from collections import defaultdict
 
 import numpy as np
 
-from rldc.analysis.stats import mean_ci
 from rldc.analysis.sweeps import load_runs
+from rldc.run.stats import mean_ci
 
 SETTING_KEYS = ("env.M", "env.K", "learner.state", "env.follower_motion", "train.batch_envs")
 

@@ -19,7 +19,6 @@ from hydra.core.global_hydra import GlobalHydra
 import rldc
 from rldc.analysis.claims import claims_for
 from rldc.analysis.deviation import DeviationLearner
-from rldc.analysis.stats import mean_ci, paired, spearman, t975
 from rldc.analysis.sweeps import (
     FULL_LABEL,
     TIMING,
@@ -29,6 +28,7 @@ from rldc.analysis.sweeps import (
     read_points_csv,
 )
 from rldc.cli.train import CONFIG_DIR
+from rldc.run.stats import mean_ci, paired, spearman, t975
 
 ROOT = Path(rldc.__file__).absolute().parent.parent  # the tree under test (also for subprocesses)
 SCRIPTS = ROOT / "scripts"

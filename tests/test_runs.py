@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc.analysis.stats import mean_ci
 from rldc.model.scenario import Scenario
 from rldc.run import experiment as X
 from rldc.run import loop as XL
@@ -22,6 +21,7 @@ from rldc.run import rundir as XD
 from rldc.run.checkpoint import load_checkpoint
 from rldc.run.config import Config, ConfigError, TrainConfig, complete, safe_name
 from rldc.run.experiment import Interrupted, RunError, ci95, evaluate_run, train
+from rldc.run.stats import mean_ci
 
 from .conftest import REPO
 
@@ -223,16 +223,18 @@ def test_summary_interval_is_student_t(tmp_path: Path) -> None:
 
 def test_the_one_interval_against_hand_computed_student_t() -> None:
     """n = 5: sd = sqrt(2), t(0.975, 4) = 2.776; Welch with equal variances and sizes: df = 8."""
-    import rldc.analysis.stats as AS
+    import importlib.util
+
     import rldc.run.stats as RS
 
-    assert AS.mean_ci is RS.mean_ci and AS.t975 is RS.t975 and X.ci95 is RS.ci95  # one definition
+    assert importlib.util.find_spec("rldc.analysis.stats") is None  # one stats module
+    assert X.ci95 is RS.ci95  # one definition
     e = RS.mean_ci([2.0, 4.0, 4.0, 4.0, 6.0])
     assert (e.mean, e.n) == (4.0, 5) and e.std == pytest.approx(math.sqrt(2.0), rel=1e-12)
     assert e.ci95 == pytest.approx(2.776 * math.sqrt(2.0) / math.sqrt(5.0), rel=1e-12)
-    w = AS.welch([2.0, 4.0, 4.0, 4.0, 6.0], [0.0, 2.0, 2.0, 2.0, 4.0])
+    w = RS.welch([2.0, 4.0, 4.0, 4.0, 6.0], [0.0, 2.0, 2.0, 2.0, 4.0])
     assert w.mean == 2.0 and w.ci95 == pytest.approx(2.306 * math.sqrt(0.8), rel=1e-12)
-    assert AS.paired({0: 3.0, 1: 5.0, 2: 4.0}, {0: 1.0, 1: 3.0, 2: 2.0}).ci95 == 0.0
+    assert RS.paired({0: 3.0, 1: 5.0, 2: 4.0}, {0: 1.0, 1: 3.0, 2: 2.0}).ci95 == 0.0
 
 
 # ------------------------------------------------------------------ loading a run back

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from rldc.analysis import sensitivity as S
-from rldc.analysis.stats import t975
 from rldc.analysis.sweeps import load_runs
+from rldc.run.stats import t975
 
 from .conftest import load_script
 

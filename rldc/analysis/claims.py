@@ -1,7 +1,7 @@
 """The paper's claims about Figs. 2-4 and the criteria marking each held / not held.
 
 A claim is *held* from the point estimates (means over training seeds) and *significant* when the
-95% intervals support it (:mod:`rldc.analysis.stats`); ``scripts/report.py`` prints the criteria.
+95% intervals support it (:mod:`rldc.run.stats`); ``scripts/report.py`` prints the criteria.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from rldc.analysis.stats import Estimate, spearman, welch
 from rldc.analysis.sweeps import ALGO_LABELS, Point, SweepInfo, series_map, sort_key
+from rldc.run.stats import Estimate, spearman, welch
 
 
 @dataclass

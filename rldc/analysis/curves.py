@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from rldc.analysis.plots import curve_axes, save_curve
-from rldc.analysis.stats import Estimate, mean_ci
+from rldc.run.stats import Estimate, mean_ci
 
 Group = tuple[str, list[dict]]  # (label, the runs' summaries)
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rldc.analysis.stats import Estimate, mean_ci
+from rldc.run.stats import Estimate, mean_ci
 
 
 class DeviationLearner:

@@ -26,9 +26,9 @@ import numpy as np
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator
 from rldc.algos.rollout import DECIDED, RolloutPlanner
 from rldc.analysis.decomposition import RoleMeans
-from rldc.analysis.stats import mean_ci
 from rldc.model.scenario import Scenario
 from rldc.run import seeds
+from rldc.run.stats import mean_ci
 from rldc.sim.simulator import Simulator
 
 SLOT_ROWS = ("captured", "computed_tasks", "delegated_tasks", "overflow_tasks", "drop_no_app",

@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from rldc.analysis.stats import Estimate, mean_ci, t975
 from rldc.analysis.sweeps import Run, load_runs, sweep_meta
+from rldc.run.stats import Estimate, mean_ci, t975
 
 # Keys that never distinguish readings (bookkeeping), or that only say which system a run is.
 BOOKKEEPING = frozenset(

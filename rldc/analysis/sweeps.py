@@ -8,7 +8,7 @@ written by :func:`rldc.run.experiment.train`), usually a Hydra multirun director
 A point (one series at one value of the swept parameter) is the mean over training seeds of
 each run's greedy evaluation efficiency (``eval_ee_mean``, itself a mean over evaluation episodes
 on seeds shared by every run), with its 95% Student-t interval over seeds (undefined for one
-seed; :mod:`rldc.analysis.stats`).
+seed; :mod:`rldc.run.stats`).
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rldc.analysis.stats import Estimate, mean_ci, paired
 from rldc.model.decisions import DECISIONS
 from rldc.run.callbacks import TIMING
 from rldc.run.experiment import SUMMARY, flatten
+from rldc.run.stats import Estimate, mean_ci, paired
 
 # Config keys that never define a point of a figure.
 IGNORED_KEYS = frozenset(

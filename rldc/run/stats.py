@@ -1,14 +1,18 @@
-"""The one 95% interval of the project: Student's t over a sample (run summaries, sweeps, plots).
+"""The project's statistics: the one 95% interval (Student's t over a sample) and the comparisons
+built on it (run summaries, sweeps, studies, plots).
 
-:func:`mean_ci` is the interval; :func:`t975` its quantile (also used by Welch's and the paired
-intervals of :mod:`rldc.analysis.stats`); :func:`ci95` the JSON-safe half-width of run summaries.
+:func:`mean_ci` is the interval; :func:`t975` its quantile; :func:`ci95` the JSON-safe half-width
+of run summaries. Differences use Welch's t interval (:func:`welch`), or a paired t interval over
+seeds where two series were trained on the same seeds (:func:`paired`, ablations); trends use
+Spearman's rank correlation (:func:`spearman`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -92,3 +96,51 @@ def interval_text(
     if n < 2:
         return f"{mean:.2f} {unit}, no interval ({n} {over.removesuffix('s')})"
     return f"{mean:.2f} +- {half:.2f} {unit} over {n} {over}"
+
+
+def welch(a: Sequence[float], b: Sequence[float]) -> Estimate:
+    """mean(a) - mean(b) with Welch's 95% t interval (half-width nan if either n < 2)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.size == 0 or b.size == 0:
+        return Estimate(math.nan, math.nan, math.nan, 0)
+    diff = float(a.mean() - b.mean())
+    if a.size < 2 or b.size < 2:
+        return Estimate(diff, math.nan, math.nan, int(min(a.size, b.size)))
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = math.sqrt(va + vb)
+    if se == 0:
+        return Estimate(diff, 0.0, 0.0, int(min(a.size, b.size)))
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    return Estimate(diff, t975(df) * se, se, int(min(a.size, b.size)))
+
+
+def paired(a: Mapping[Any, float], b: Mapping[Any, float]) -> Estimate:
+    """Mean of a[k] - b[k] over the common keys (seeds) with a t interval; Welch if none shared."""
+    common = sorted(set(a) & set(b))
+    if len(common) >= 2:
+        return mean_ci(a[k] - b[k] for k in common)
+    return welch(list(a.values()), list(b.values()))
+
+
+def _ranks(x: Sequence[float]) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    order = np.argsort(x, kind="mergesort")
+    ranks = np.empty(len(x))
+    i = 0
+    while i < len(x):
+        j = i
+        while j + 1 < len(x) and x[order[j + 1]] == x[order[i]]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2.0
+        i = j + 1
+    return ranks
+
+
+def spearman(x: Sequence[float], y: Sequence[float]) -> float:
+    """Spearman rank correlation (average ranks for ties); nan if undefined."""
+    if len(x) < 2 or len(x) != len(y):
+        return math.nan
+    rx, ry = _ranks(x), _ranks(y)
+    if rx.std() == 0 or ry.std() == 0:
+        return math.nan
+    return float(np.corrcoef(rx, ry)[0, 1])
