@@ -298,6 +298,52 @@ def test_a_run_logs_its_rounds_and_resumes_mid_round_exactly(tmp_path: Path, mon
         assert resumed[key] == full[key], key
 
 
+def _dying_collect(job: ShardJob) -> dict:
+    """collect_shard, except that the worker given episode 5 dies (SIGKILL) before labelling."""
+    if 5 in job.episodes:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return collect_shard(job)
+
+
+def test_a_killed_worker_stops_the_run_in_one_line_and_resume_continues(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """Two local workers; the one given episode 5 (round 1, its first shard) is killed: the run
+    stops with a TrainerError naming train.resume (no hang), its checkpoint holds the complete
+    shards, and the resumed run equals an uninterrupted one-process run."""
+    import threading
+
+    from rldc.learners.base import TrainerError
+    from rldc.run.experiment import train
+
+    full = train(json.loads(json.dumps(EXPERT)), tmp_path / "full")
+    two = json.loads(json.dumps(EXPERT))
+    two["learner"]["workers"] = 2
+    monkeypatch.setattr(X, "collect_shard", _dying_collect)
+    cut, caught = tmp_path / "cut", []
+
+    def run() -> None:
+        try:
+            train(json.loads(json.dumps(two)), cut)
+        except TrainerError as err:
+            caught.append(str(err))
+
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+    worker.join(120)
+    assert not worker.is_alive(), "the run hangs on a killed worker"
+    assert len(caught) == 1 and "train.resume" in caught[0] and "\n" not in caught[0]
+    from rldc.run.checkpoint import load_checkpoint
+
+    _, state = load_checkpoint(cut / "checkpoint.pt")
+    assert state["expert"]["unit"] == 3  # round 0's two shards and its fit
+    monkeypatch.setattr(X, "collect_shard", collect_shard)
+    two["train"]["resume"] = str(cut)
+    resumed = train(two, cut)
+    for key in ("eval_ee", "greedy_ee", "eval_history", "env_slots", "planner_slots", "margin"):
+        assert resumed[key] == full[key], key
+
+
 def test_a_window_fits_the_last_rounds_labels(tmp_path: Path, monkeypatch) -> None:
     """window=1: the second fit reads the second round's rows only (the same rows an all-rounds
     run collects in its second round: the first fits agree). Round 0 plays greedy, round 1 the

@@ -34,7 +34,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["LearnerConfig", "Policy", "RunContext", "SeedOf", "Trainer"]
+__all__ = ["LearnerConfig", "Policy", "RunContext", "SeedOf", "Trainer", "TrainerError"]
 
 
 class Policy(Protocol):
@@ -132,6 +132,11 @@ class Trainer(Protocol):
 
 # ----------------------------------------------------------------------------- settings
 SeedOf = Callable[[str], int]  # decision name -> seed of its learner
+
+
+class TrainerError(RuntimeError):
+    """A trainer cannot go on (a lost worker process, ...): one line saying what failed and how
+    to continue; the run's last checkpoint is kept."""
 
 
 def _bad(key: str, value: Any, allowed: str) -> None:

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from rldc.algos.labels import ShardJob, collect_shard, join_rows
-from rldc.learners.base import LearnerConfig, _bad, _int_at_least, _one_of, _real
+from rldc.learners.base import LearnerConfig, TrainerError, _bad, _int_at_least, _one_of, _real
 
 __all__ = ["ExpertConfig", "ExpertTrainer", "TEACHERS"]
 
@@ -199,7 +199,8 @@ def _join(results: list[dict[str, Any]], decisions: list[str]) -> dict[str, Any]
 
 class _Engine:
     """Runs shard jobs: in this process (workers = 1), in spawned local processes, or on Ray
-    (a lost worker's task is retried there; a local worker's death stops the run)."""
+    (a lost worker's task is retried there; a local worker's death stops the run in one line,
+    the checkpoint of the last complete shard kept)."""
 
     def __init__(self, kind: str, workers: int) -> None:
         self.kind, self.workers = kind, workers
@@ -217,21 +218,24 @@ class _Engine:
             return [collect_shard(j) for j in jobs]
         if self._pool is None:
             import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
 
-            # Spawn, not fork: a fork of a process with torch's threads can deadlock.
-            self._pool = mp.get_context("spawn").Pool(self.workers)
+            # Spawn, not fork: a fork of a process with torch's threads can deadlock. An
+            # executor, not multiprocessing.Pool: a Pool whose worker is killed waits forever
+            # for the lost task, an executor raises BrokenProcessPool.
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
         try:
-            return self._pool.map(collect_shard, jobs)
+            return list(self._pool.map(collect_shard, jobs))
         except Exception as err:
             self.close()
-            raise RuntimeError(
+            raise TrainerError(
                 f"a collection worker failed ({type(err).__name__}: {err}); the run keeps its "
                 "last complete shard: continue it with train.resume=<run directory>"
             ) from err
 
     def close(self) -> None:
         if self._pool is not None:
-            self._pool.terminate()
+            self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
 
