@@ -350,7 +350,6 @@ def _task(cfg: DictConfig) -> float | None:
     from hydra.types import RunMode
 
     from rldc.learners.base import TrainerError
-    from rldc.learners.base import TrainerError
     from rldc.run.checkpoint import CheckpointError
     from rldc.run.experiment import (
         Interrupted,
