@@ -388,7 +388,7 @@ def test_forced_return_threshold_is_strict() -> None:
     sim.reset(seed=3)
     sc, g = sim.sc, Geometry.of(sim.sc)
     cell = (int(sim.leader_cell[0, 0, 0]), int(sim.leader_cell[0, 0, 1]))
-    need = sim.tab.need[sim._key[0, 0]]  # the simulator's threshold at the leader's cell
+    need = sim.tab.need[sim.st.key[0, 0]]  # the simulator's threshold at the leader's cell
     np.testing.assert_allclose(need, forced_threshold(sc, g, cell), rtol=1e-12)
     for energy, may_stay in ((need, True), (need - 1.0, False)):
         e = sim.energy.copy()

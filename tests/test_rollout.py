@@ -33,7 +33,9 @@ def _setup(slots: int = 2):
 
 
 def _state(sim: Simulator) -> dict:
-    keep = {k: copy.deepcopy(v) for k, v in vars(sim).items() if k not in ("tab", "sc")}
+    keep = {k: copy.deepcopy(v) for k, v in vars(sim).items() if k not in ("tab", "sc", "st")}
+    slots = [n for n in type(sim.st).__slots__ if hasattr(sim.st, n)]  # the phases' caches too
+    keep.update({f"st.{n}": copy.deepcopy(getattr(sim.st, n)) for n in slots})
     keep["rng"] = sim.rng.bit_generator.state
     return keep
 

@@ -238,6 +238,22 @@ def test_arrows_run_down(files: str, forbidden: str) -> None:
 LAYERS = ("model", "sim", "envs", "algos", "learners", "run", "analysis", "cli")
 
 
+def test_the_simulators_phases_read_no_private_attribute_of_it() -> None:
+    """motion, demand and service get the simulator's public state and a StepState: no
+    ``sim._x`` and no runtime import of rldc.sim.simulator (no circle)."""
+    for name in ("motion", "demand", "service"):
+        path = ROOT / "rldc" / "sim" / f"{name}.py"
+        tree = ast.parse(path.read_text())
+        private = [
+            n.attr for n in ast.walk(tree)
+            if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+            and n.value.id == "sim" and n.attr.startswith("_")
+        ]  # fmt: skip
+        assert not private, f"{name}.py reads sim.{private[0]}"
+        runtime = [n for n in tree.body if isinstance(n, ast.ImportFrom)]
+        assert all(n.module != "rldc.sim.simulator" for n in runtime), name  # TYPE_CHECKING only
+
+
 def test_every_arrow_runs_down_the_layers() -> None:
     """A module of layer i imports (at any depth of its body: lazy imports count) no layer above
     it: model < sim < envs < algos < learners < run < analysis < cli (docs/architecture.md)."""

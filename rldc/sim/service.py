@@ -21,6 +21,7 @@ from rldc.sim.motion import Flights, Moves
 
 if TYPE_CHECKING:
     from rldc.sim.simulator import Simulator
+    from rldc.sim.state import StepState
 
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
@@ -42,34 +43,34 @@ class Service:
 
 
 def serve(
-    sim: Simulator, mv: Moves, fl: Flights, requests: IntArray, requesting: BoolArray
+    sim: Simulator, st: StepState, mv: Moves, fl: Flights, requests: IntArray, requesting: BoolArray
 ) -> Service:
     """Association, eq. (1) SINR, eq. (3) T^off, the hover-time cut and eq. (5) per server."""
-    sc, B, M, C, k, tab = sim.sc, sim.B, sim.M, sim.C, sim._k, sim.tab
-    n_srv = sim._n_srv
-    cellmap = sim._cellmap0.copy()  # flat (B, Gc^2 + 1), -1; last column: outside devices
+    sc, B, M, C, k, tab = sim.sc, sim.B, sim.M, sim.C, st.k, sim.tab
+    n_srv = st.n_srv
+    cellmap = st.cellmap0.copy()  # flat (B, Gc^2 + 1), -1; last column: outside devices
     if sc.flat:
         f_cell, l_cell = mv.new_fpos, mv.new_key[:, :M]
         if B > 1:
-            f_cell, l_cell = f_cell + sim._boff_map, l_cell + sim._boff_map
-        cellmap[f_cell] = M + sim._iN
-        if not sim._absent_L:  # every_uav: hovering leaders serve their cells too
-            cellmap[l_cell] = np.where(mv.eps, -1, sim._iM)
+            f_cell, l_cell = f_cell + st.boff_map, l_cell + st.boff_map
+        cellmap[f_cell] = M + st.iN
+        if not st.absent_L:  # every_uav: hovering leaders serve their cells too
+            cellmap[l_cell] = np.where(mv.eps, -1, st.iM)
     else:
         f_cell = tab.fflat[mv.new_fpos]
-        cellmap[f_cell if B == 1 else f_cell + sim._boff_map] = sim._iN
-    served_by = cellmap[sim._dev_map].reshape(B, sim.K)
+        cellmap[f_cell if B == 1 else f_cell + st.boff_map] = st.iN
+    served_by = cellmap[st.dev_map].reshape(B, sim.K)
     active = requesting & (served_by >= 0)
     act = active.ravel().nonzero()[0]  # flat (env, device) indices of the served requests
     srv = served_by.ravel()[act]
     if B > 1:
-        srv += sim._boff_K[act]  # flat (env, server) index
+        srv += st.boff_K[act]  # flat (env, server) index
     if sc.flat:
-        rx = np.where(served_by < M, sim._rx_L, sim._rx_F).ravel()[act]
+        rx = np.where(served_by < M, st.rx_L, st.rx_F).ravel()[act]
         t_hov_srv = np.concatenate([fl.t_hov_L, fl.t_hov_F], axis=1)
         omega_srv = np.concatenate([sim.omega_L, sim.omega_F], axis=1)
     else:
-        rx = sim._rx_F.ravel()[act]
+        rx = st.rx_F.ravel()[act]
         t_hov_srv = fl.t_hov_F
         omega_srv = sim.omega_F
     # Eq. (1): all requesting devices of G_n interfere, each with its own gain.
@@ -84,7 +85,7 @@ def serve(
     # min T_off over the received requests of each server; inf (not the spec's 0) for a server
     # that received nothing: its capacity is then 0 instead of f T_hov, and its task is
     # min(0 bits, capacity) = 0 either way.
-    min_t_off = sim._inf_srv.copy()
+    min_t_off = st.inf_srv.copy()
     np.minimum.at(min_t_off, srv, t_off)
     min_t_off = min_t_off.reshape(B, n_srv)
     cnt = np.bincount(srv * k.C + req, minlength=B * n_srv * C).reshape(B, n_srv, C)
@@ -117,10 +118,10 @@ class Delegation:
     executed_td: BoolArray  # (B, N) TD had an effect (the leader hovers)
 
 
-def delegate(sim: Simulator, mv: Moves, fl: Flights, sv: Service) -> Delegation:
+def delegate(sim: Simulator, st: StepState, mv: Moves, fl: Flights, sv: Service) -> Delegation:
     """TD: eq. (2) rate (tabulated per leader grid and follower offset), eq. (4) T^dele and
     eq. (6) Task^L; in ``flat`` mode the leaders' own service instead (no delegation)."""
-    sc, B, M, N, C, k, tab = sim.sc, sim.B, sim.M, sim.N, sim.C, sim._k, sim.tab
+    sc, B, M, N, C, k, tab = sim.sc, sim.B, sim.M, sim.N, sim.C, st.k, sim.tab
     eps, ret = mv.eps, mv.ret
     task_srv, local_bits, cnt, held = sv.task_srv, sv.local_bits, sv.cnt, sv.held
     if sc.flat:
@@ -140,12 +141,12 @@ def delegate(sim: Simulator, mv: Moves, fl: Flights, sv: Service) -> Delegation:
     task_F = task_srv
     overflow_F = local_bits - task_F
     n_lack = cnt - held  # requests of types the follower lacks
-    hovers = ~eps.ravel()[sim._lo2] if ret else np.ones((B, N), dtype=bool)
+    hovers = ~eps.ravel()[st.lo2] if ret else np.ones((B, N), dtype=bool)
     # TD matters only while the (new) leader hovers; without delegation (D15) TD = 0.
-    executed_td = mv.a_td == 0 if sim._no_dele else hovers
+    executed_td = mv.a_td == 0 if st.no_dele else hovers
     tdok = mv.td & hovers if ret else mv.td  # TD = 1 and the leader hovers
     phi_nc = n_lack.astype(bool) & tdok[..., None]
-    delta = sim.leader_of[:, None, :] == sim._arM3  # (B, M, N)
+    delta = sim.leader_of[:, None, :] == st.arM3  # (B, M, N)
     phi_any = bool(phi_nc.any())
     bits_to_L = np.zeros((B, N))
     if phi_any:
@@ -153,17 +154,17 @@ def delegate(sim: Simulator, mv: Moves, fl: Flights, sv: Service) -> Delegation:
         dele_bits = n_dele * k.kappa
         r_mn = tab.rmn[mv.new_fpos][..., None]  # eq. (2) rate, tabulated
         t_dele = physics.transfer_time(dele_bits, r_mn, where=phi_nc)  # eq. (4)
-        omega_of = sim.omega_L.reshape(B * M, C).take(sim._lo2, axis=0)
+        omega_of = sim.omega_L.reshape(B * M, C).take(st.lo2, axis=0)
         n_to_L = n_dele * omega_of  # delegated requests the leader can compute
         bits_to_L = (n_to_L * k.kappa).sum(axis=2)  # = (dele_bits * omega_of).sum(2)
         drop_leader_no_app = (n_dele - n_to_L).sum(axis=(1, 2))
         drop_no_app = (n_lack - n_dele).sum(axis=(1, 2))
-        vol_L = np.bincount(sim._flat_lo, weights=bits_to_L.ravel(), minlength=B * M).reshape(B, M)
+        vol_L = np.bincount(st.flat_lo, weights=bits_to_L.ravel(), minlength=B * M).reshape(B, M)
         min_td_n = t_dele.min(axis=2, where=phi_nc, initial=np.inf)
         # min T_dele per leader; inf (not the spec's 0) without delegations, as for T_off: the
         # leader's capacity is then 0, and so is its task (no volume).
-        min_td = sim._inf_M.copy()
-        np.minimum.at(min_td, sim._flat_lo, min_td_n.ravel())
+        min_td = st.inf_M.copy()
+        np.minimum.at(min_td, st.flat_lo, min_td_n.ravel())
         task_L = physics.processed_bits(vol_L, k.f_L, fl.t_hov_L, min_td.reshape(B, M))  # eq. (6)
         overflow_L = vol_L - task_L
         if ret:
@@ -192,10 +193,10 @@ class Energies:
     ee: FloatArray  # (B,) E^effi
 
 
-def energies(sim: Simulator, mv: Moves, fl: Flights, dl: Delegation) -> Energies:
+def energies(sim: Simulator, st: StepState, mv: Moves, fl: Flights, dl: Delegation) -> Energies:
     """E^comp (``physics.computing_energy``), E^ret (tabulated ``physics.return_energy``), the
     system energy and E^effi (``physics.energy_efficiency``); task_L is 0 for a returning leader."""
-    sc, B, M, N, k, tab = sim.sc, sim.B, sim.M, sim.N, sim._k, sim.tab
+    sc, B, M, N, k, tab = sim.sc, sim.B, sim.M, sim.N, st.k, sim.tab
     e_comp_L = physics.computing_energy(sc.xi, sc.f_L, dl.task_L)
     e_ret_L = np.where(mv.eps, tab.eret[mv.old_key[:, :M]], 0.0) if mv.ret else np.zeros((B, M))
     e_comp_F = physics.computing_energy(sc.xi, sc.f_F, dl.task_F)

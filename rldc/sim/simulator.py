@@ -57,6 +57,7 @@ from rldc.model.scenario import Scenario
 from rldc.sim import demand, motion, service
 from rldc.sim.motion import Flights, Moves
 from rldc.sim.service import Delegation, Energies, Service
+from rldc.sim.state import StepState, set_positions
 from rldc.sim.tables import MOVES, STEPS, build_tables, placement_table, rank_bins
 
 __all__ = ["ACTION_KEYS", "MOVES", "STEPS", "Simulator", "placement_table"]
@@ -99,15 +100,16 @@ class Simulator:
         self.Gc = sc.Gc  # small cells per region side
         self.o = sc.lattice_origin  # where the lattice starts on both axes (m), D16
         self.tab = build_tables(sc, batch_size)  # raises when E_max cannot bring leaders home
+        self.st = StepState()  # the phases' shared caches (rldc.sim.state)
         self.placements = placement_table(sc.C, sc.S_L)
         ranks = np.arange(1, sc.C + 1, dtype=np.float64)
         pop = ranks**-sc.zipf_s
         self.zipf_cdf = np.cumsum(pop / pop.sum())
         self.zipf_cdf[-1] = 1.0
-        self._zipf_bins = rank_bins(self.zipf_cdf)
-        self._action_n = sc.action_counts  # the one place: Scenario.action_counts
-        self._absent_L = sc.leaders_absent  # D15 followers_only: leaders take no part
-        self._no_dele = sc.no_swarm and not sc.flat  # D15 swarm_geometry: DC stays, TD = 0
+        self.st.zipf_bins = self._zipf_bins = rank_bins(self.zipf_cdf)  # rollout.py reads _zipf_bins
+        self.st.action_n = sc.action_counts  # the one place: Scenario.action_counts
+        self.st.absent_L = sc.leaders_absent  # D15 followers_only: leaders take no part
+        self.st.no_dele = sc.no_swarm and not sc.flat  # D15 swarm_geometry: DC stays, TD = 0
         self._init_caches()
         #: False: a ``requests`` override skips the demand draw instead of advancing the
         #: generator past it (``demand.draw``); for batches whose every slot's requests are given.
@@ -121,61 +123,61 @@ class Simulator:
         offset lands on a sentinel."""
         sc, B, M, N, tab = self.sc, self.B, self.M, self.N, self.tab
         A = M + N
-        self._b = np.arange(B)[:, None]  # batch index for fancy indexing (B, 1)
+        self.st.b = np.arange(B)[:, None]  # batch index for fancy indexing (B, 1)
         # Width of the (B, A, W) move caches: 4 moves, plus 4 = stay when either role has it (D17).
-        self._W = 5 if sc.leader_stay or sc.follower_stay else 4
-        self._stay = self._W == 5
+        self.st.W = 5 if sc.leader_stay or sc.follower_stay else 4
+        self.st.stay = self.st.W == 5
         self._action_shapes = [(k, (B, getattr(self, w))) for k, w in ACTION_KEYS.items()]
         self._pack_shapes = [(B, getattr(self, ACTION_KEYS[k])) for k in _PACK]
         self._pack_sizes = np.concatenate(
-            [np.full(getattr(self, ACTION_KEYS[k]), self._action_n[k]) for k in _PACK]
+            [np.full(getattr(self, ACTION_KEYS[k]), self.st.action_n[k]) for k in _PACK]
         )[None].astype(np.uint64)
-        self._iM = np.arange(M)[None]
-        self._iN = np.arange(N)[None]
-        self._n_srv = M + N if sc.flat else N  # server rows (leaders serve only if every_uav)
-        self._cellmap0 = np.full(B * (self.Gc**2 + 1), -1, dtype=np.int64)  # server per cell
-        if self._stay:  # move 4 = stay (its neighbour column in tab.nb_all is the sentinel)
+        self.st.iM = np.arange(M)[None]
+        self.st.iN = np.arange(N)[None]
+        self.st.n_srv = M + N if sc.flat else N  # server rows (leaders serve only if every_uav)
+        self.st.cellmap0 = np.full(B * (self.Gc**2 + 1), -1, dtype=np.int64)  # server per cell
+        if self.st.stay:  # move 4 = stay (its neighbour column in tab.nb_all is the sentinel)
             # Absent leaders (D15) are stuck with no stay of their own: every LT is allowed and
             # none moves, so none is refused.
-            leader_stays = sc.leader_stay and not self._absent_L
+            leader_stays = sc.leader_stay and not self.st.absent_L
             stay_rows = np.array([leader_stays] * M + [sc.follower_stay] * N)
-            self._stay_col = np.zeros((1, M + N, 5), dtype=bool)
-            self._stay_col[0, :, 4] = stay_rows  # stay is always allowed to those who have it
-            self._nostay = ~stay_rows[None, :, None]  # stuck without stay: all-true mask (D4)
+            self.st.stay_col = np.zeros((1, M + N, 5), dtype=bool)
+            self.st.stay_col[0, :, 4] = stay_rows  # stay is always allowed to those who have it
+            self.st.nostay = ~stay_rows[None, :, None]  # stuck without stay: all-true mask (D4)
         n_keys = len(tab.nb_all)
-        self._claim0 = np.full(B * (n_keys + 1), np.iinfo(np.int64).max)  # motion.lost_claims
-        self._claim_idx: dict[int, IntArray] = {}
-        self._free0 = np.ones((B, n_keys + 1), dtype=bool)  # occupancy of every key
-        self._free0[:, -1] = False  # sentinel: what the neighbour index -1 (off the lattice) hits
-        self._boff_free = self._b * (n_keys + 1)
-        self._boff_map = self._b * (self.Gc**2 + 1)
-        self._boff_C = self._b * sc.C
-        self._er0 = np.ones((B, M, 2), dtype=bool)
-        if self._absent_L:  # absent leaders never return (and never run low)
-            self._er0[..., 1] = False
-        self._ap0 = np.ones((B, M, len(self.placements)), dtype=bool)
-        self._td0 = np.ones((B, N, 2), dtype=bool)
+        self.st.claim0 = np.full(B * (n_keys + 1), np.iinfo(np.int64).max)  # motion.lost_claims
+        self.st.claim_idx: dict[int, IntArray] = {}
+        self.st.free0 = np.ones((B, n_keys + 1), dtype=bool)  # occupancy of every key
+        self.st.free0[:, -1] = False  # sentinel: what the neighbour index -1 (off the lattice) hits
+        self.st.boff_free = self.st.b * (n_keys + 1)
+        self.st.boff_map = self.st.b * (self.Gc**2 + 1)
+        self.st.boff_C = self.st.b * sc.C
+        self.st.er0 = np.ones((B, M, 2), dtype=bool)
+        if self.st.absent_L:  # absent leaders never return (and never run low)
+            self.st.er0[..., 1] = False
+        self.st.ap0 = np.ones((B, M, len(self.placements)), dtype=bool)
+        self.st.td0 = np.ones((B, N, 2), dtype=bool)
         if sc.no_swarm:
-            self._td0[..., 1] = False
-        self._inf_srv = np.full(B * self._n_srv, np.inf)
-        self._zeros_B = np.zeros(B, dtype=np.int64)
+            self.st.td0[..., 1] = False
+        self.st.inf_srv = np.full(B * self.st.n_srv, np.inf)
+        self.st.zeros_B = np.zeros(B, dtype=np.int64)
         # Constants of the hot path as 0-d arrays: a Python scalar operand costs a ufunc about as
         # much again (dtype resolution); the values and results are the same float64 / int64.
-        self._k = SimpleNamespace(**{
+        self.st.k = SimpleNamespace(**{
             k: np.array(v) for k, v in dict(
                 kappa=sc.kappa, f_F=sc.f_F, f_L=sc.f_L, p_F=sc.p_F, p_request=sc.p_request,
                 noise_w=sc.noise_w, bandwidth=sc.B, zero=0.0, minus1=-1, n_keys=n_keys, C=sc.C,
                 A=M + N, L2=self.L**2, u32_zero=np.uint32(0),
             ).items()
         })  # fmt: skip
-        self._inf_M = np.full(B * M, np.inf)
-        self._neg1_M = np.full(B * M, -1)
+        self.st.inf_M = np.full(B * M, np.inf)
+        self.st.neg1_M = np.full(B * M, -1)
         # Flat-index bases: row (b, agent) of a C-contiguous (B, X, k) array starts at
         # (b * X + agent) * k.
-        self._iaA = (self._b * A + np.arange(A)[None]) * self._W  # into (B, A, W)
-        self._iaNM = (self._b * N + self._iN) * M  # into (B, N, M)
-        self._bM = self._b * M
-        self._arM3 = np.arange(M)[None, :, None]
+        self.st.iaA = (self.st.b * A + np.arange(A)[None]) * self.st.W  # into (B, A, W)
+        self.st.iaNM = (self.st.b * N + self.st.iN) * M  # into (B, N, M)
+        self.st.bM = self.st.b * M
+        self.st.arM3 = np.arange(M)[None, :, None]
 
     # ------------------------------------------------------------------ set-up
     def seed(self, seed: int | None) -> None:
@@ -248,12 +250,12 @@ class Simulator:
         self.cell_devices = np.bincount(flat, minlength=B * G2).reshape(B, -1)
         # Step caches: eq. (1) received power p_I 10^(-lambda/10) at each device's server; the
         # device's entry in the flat (B, Gc^2 + 1) cell map (outside devices: the -1 column).
-        self._rx_F = sc.p_I * self.gain_F
-        self._rx_L = sc.p_I * self.gain_L
-        self._dev_map = (bidx * (G2 + 1) + np.where(inside, self.device_cell, G2)).ravel()
+        self.st.rx_F = sc.p_I * self.gain_F
+        self.st.rx_L = sc.p_I * self.gain_L
+        self.st.dev_map = (bidx * (G2 + 1) + np.where(inside, self.device_cell, G2)).ravel()
         self._dev_inside = None if inside.all() else inside
         self._dev_req = bidx * G2 + np.maximum(self.device_cell, 0)  # for cell_requests
-        self._boff_K = np.repeat(np.arange(B) * self._n_srv, self.K)  # env offset of servers
+        self.st.boff_K = np.repeat(np.arange(B) * self.st.n_srv, self.K)  # env offset of servers
 
     # ----------------------------------------------------------- observations
     def follower_cell(
@@ -264,7 +266,7 @@ class Simulator:
             return self.follower_off
         lc = self.leader_cell if leader_cell is None else leader_cell
         lo = self.leader_of if leader_of is None else leader_of
-        return lc[self._b, lo] * self.L + self.follower_off
+        return lc[self.st.b, lo] * self.L + self.follower_off
 
     def leader_xy(self) -> FloatArray:
         """Leaders' horizontal positions (B,M,2) in m."""
@@ -282,7 +284,7 @@ class Simulator:
     def observe(self) -> dict[str, np.ndarray]:
         """The state s(t) every learner reads, plus the action masks of this slot (all (B, ...))."""
         return {
-            "t": self._zeros_B + self.t,
+            "t": self.st.zeros_B + self.t,
             "energy_level": self.energy_level(),
             "energy": self.energy,
             "leader_cell": self.leader_cell,
@@ -305,7 +307,7 @@ class Simulator:
         ``leader_of``, ``energy`` or another state attribute directly.
         """
         self._load_positions()
-        motion.update_masks(self)
+        self.masks = motion.update_masks(self, self.st)
 
     def _load_positions(self) -> None:
         """Agent keys from ``leader_cell``, ``follower_off`` and ``leader_of``."""
@@ -319,24 +321,17 @@ class Simulator:
         self._set_positions(np.concatenate([lkey, fkey], axis=1), lo)
 
     def _set_positions(self, key: IntArray, lo: IntArray) -> None:
-        """Cache the agent keys (B, A) and what follows from them."""
-        self._key = key
-        self._lo2 = self._bM + lo  # flat (env, leader) of each follower
-        if not self.sc.flat:
-            M = self.M
-            self._flat_lo = self._lo2.ravel()
-            self._okey = self.tab.okey_of_key[key[:, M:]]
-            self._gk = (key[:, :M] * self._k.L2).ravel()[self._lo2] + self._okey  # (grid, offset)
-            self._size = np.bincount(self._flat_lo, minlength=self.B * M)  # swarm sizes
+        """Cache the agent keys (B, A) and what follows from them (``StepState``)."""
+        set_positions(self.st, self.tab, self.sc.flat, key, lo)
         self._synced = (self.leader_cell, self.follower_off, self.leader_of)
 
     def _resync_positions(self) -> None:
         """Position attributes were rebound since the last refresh: new positions, old masks."""
         self._load_positions()
-        self._nbr = self.tab.nb_all[self._key]
-        self._raw = self._raw & (self._nbr >= 0)  # nobody moves off the (new) lattice
+        self.st.nbr = self.tab.nb_all[self.st.key]
+        self.st.raw = self.st.raw & (self.st.nbr >= 0)  # nobody moves off the (new) lattice
         if not self.sc.flat:
-            self._dck = self.tab.dck[self._okey]
+            self.st.dck = self.tab.dck[self.st.okey]
 
     # -------------------------------------------------------------------- step
     def _convert_actions(self, actions: dict[str, np.ndarray]) -> list[np.ndarray]:
@@ -369,7 +364,7 @@ class Simulator:
         flat = np.concatenate(packed, axis=1, dtype=np.int64, casting="unsafe")
         if (flat.view(np.uint64) >= self._pack_sizes).any():  # negatives wrap to huge values
             for key in ACTION_KEYS:
-                a, n = np.asarray(actions[key]), self._action_n[key]
+                a, n = np.asarray(actions[key]), self.st.action_n[key]
                 if a.min() < 0 or a.max() >= n:
                     bad = a[(a < 0) | (a >= n)].ravel()[0]
                     raise ValueError(f"action '{key}'={bad} is outside its space [0, {n - 1}]")
@@ -391,12 +386,16 @@ class Simulator:
         lc0, fo0, lo0 = self._synced  # the state the caches were computed from
         if self.leader_cell is not lc0 or self.follower_off is not fo0 or self.leader_of is not lo0:
             self._resync_positions()
-        mv = motion.resolve(self, a_er, a_ap, a_dc, a_td, a_mv)
-        fl = motion.flights(self, mv)
-        req, requesting = demand.draw(self, override)
-        sv = service.serve(self, mv, fl, req, requesting)
-        dl = service.delegate(self, mv, fl, sv)
-        en = service.energies(self, mv, fl, dl)
+        st = self.st
+        mv = motion.resolve(self, st, a_er, a_ap, a_dc, a_td, a_mv)
+        self.leader_cell, self.follower_off, self.leader_of = (
+            mv.leader_cell, mv.follower_off, mv.leader_of)  # fmt: skip
+        self._synced = (self.leader_cell, self.follower_off, self.leader_of)
+        fl = motion.flights(self, st, mv)
+        req, requesting = demand.draw(self, st, override)
+        sv = service.serve(self, st, mv, fl, req, requesting)
+        dl = service.delegate(self, st, mv, fl, sv)
+        en = service.energies(self, st, mv, fl, dl)
         record = self._record(mv, fl, req, requesting, sv, dl, en)
         self._end_slot(mv, a_ap, en, requesting, record)
         return record
@@ -497,7 +496,7 @@ class Simulator:
         self.t += 1
         if self.t % sc.shift_every == 0:
             self.popularity = np.argsort(self.rng.random((B, self.C)), axis=1)
-        motion.update_masks(self)
+        self.masks = motion.update_masks(self, self.st)
         self.slot_record = record
 
     @property
