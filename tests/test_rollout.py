@@ -185,16 +185,17 @@ def test_cell_positions_keep_the_counts_and_forget_the_positions() -> None:
     np.testing.assert_array_equal(b.cell_devices, np.repeat(sim.cell_devices, b.B, axis=0))
     inside = sim.device_cell[0] >= 0
     assert inside.any()
-    pos = b.device_pos.reshape(planner.n_cand, 3, SC.K, 2)
+    pos = b.device_pos.reshape(b.B // 3, 3, SC.K, 2)  # (valid candidates, futures, ...)
     assert (pos == pos[:1]).all()  # the same draw for every candidate of a future
     assert not np.allclose(pos[0, 0][inside], pos[0, 1][inside])  # futures differ
     assert not np.allclose(pos[0, 0][inside], before[0][inside])  # not the exact positions
     np.testing.assert_array_equal(pos[0, 0][~inside], before[0][~inside])
     drawn = b.device_pos.copy()
     planner.gains(sim, obs, actions)  # same episode: no new draw
-    np.testing.assert_array_equal(b.device_pos, drawn)
+    np.testing.assert_array_equal(planner.batch.device_pos, drawn)
     sim.reset(seed=4)  # new episode: new devices, new draw in their cells
     planner.gains(sim, sim.observe(), greedy.act(sim.observe(), 0.0)[0])
+    b = planner.batch
     np.testing.assert_array_equal(b.device_cell, np.repeat(sim.device_cell, b.B, axis=0))
     with pytest.raises(ValueError, match="positions='gps'"):
         RolloutPlanner(sim, greedy, positions="gps")
@@ -220,3 +221,29 @@ def test_improve_takes_the_best_of_several_significant_changes(monkeypatch) -> N
     # leader 0: 9 > 5, both past the bar; leader 1: 0.5 > 2 x 0.1, and 20 +- 15 is noise
     np.testing.assert_array_equal(out["lt"][0], [1, 2])
     assert changed["lt"] == 2
+
+
+def test_compact_batches_give_the_full_batchs_values_with_fewer_rows() -> None:
+    """Only the valid candidates are rows (``compact``, the default): every gain, SE and row
+    value equals the full batch's (which replays the base action for a masked change) bit for
+    bit, slot after slot of an episode, for exact and in-cell positions; the rows simulated are
+    fewer. Catches rows mapped back to the wrong candidate and a batch holding another size's
+    devices."""
+    for positions in ("exact", "cell"):
+        sim, greedy, obs, _ = _setup(0)
+        full = RolloutPlanner(sim, greedy, 3, 3, popularity="estimated", positions=positions,
+                              compact=False)  # fmt: skip
+        lean = RolloutPlanner(sim, greedy, 3, 3, popularity="estimated", positions=positions)
+        masked = rows_full = rows_lean = 0
+        for t in range(SC.T):
+            base, _ = greedy.act(obs, 0.0)
+            gf, gl = full.gains(sim, obs, base), lean.gains(sim, obs, base)
+            rows_full, rows_lean = rows_full + full.last_rows, rows_lean + lean.last_rows
+            for d in gf.mean:
+                np.testing.assert_array_equal(gf.mean[d], gl.mean[d], err_msg=f"{d} t={t}")
+                np.testing.assert_array_equal(gf.se[d], gl.se[d], err_msg=f"{d} t={t}")
+                masked += int(np.isnan(gf.mean[d]).sum())
+            np.testing.assert_array_equal(full.last_values, lean.last_values)
+            sim.step(base)
+            obs = sim.observe()
+        assert masked > 0 and rows_lean < rows_full, (masked, rows_lean, rows_full)

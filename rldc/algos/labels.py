@@ -86,7 +86,7 @@ def label_episode(
             pobs = with_plan(obs, leader_next_cell(obs, actions["er"], actions["lt"], side))
             feats = {**encoder(obs, "leader"), **encoder(pobs, "follower")}
             gains = planner.gains(sim, obs, actions)
-            model_slots += planner.batch.B * min(planner.horizon, sim.sc.T - sim.t)
+            model_slots += planner.last_rows
             for d in decisions:
                 o = obs if d == "lt" else pobs
                 block = rule_block(sim, o, d)[0]

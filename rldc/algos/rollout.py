@@ -3,8 +3,10 @@
 At a slot, the base policy (the greedy heuristic, a :class:`Coordinator` of fixed rules) proposes
 the joint action. :class:`RolloutPlanner` scores every one-agent change of it -- for each of the
 decisions LT, DC, FT, TD, each agent and each other valid action -- together with the unchanged
-action, on copies of the simulator: all candidates x ``mc`` futures are the rows of one batched
-:class:`Simulator`, so one slot of every rollout is one vectorised ``step``. Each copy plays the
+action, on copies of the simulator: all valid candidates x ``mc`` futures are the rows of one
+batched :class:`Simulator`, so one slot of every rollout is one vectorised ``step`` (a masked
+change is not simulated; ``compact=False`` gives it a row that replays the base action, the
+same values at a higher cost). Each copy plays the
 candidate now and then the base policy for ``horizon - 1`` more slots (cut at the episode's end,
 slot T); a candidate's value is the sum of the per-slot E^effi (bit/J) over those slots, the
 paper's objective (P1) restricted to the horizon.
@@ -37,7 +39,9 @@ is applied. :meth:`RolloutPlanner.gains` returns every candidate's mean gain, wh
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,6 +59,8 @@ POPULARITY = ROLLOUT_POPULARITY
 POSITIONS = ROLLOUT_POSITIONS
 #: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
 #: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
+#: Rollout batches (one per number of valid candidates) a planner keeps.
+KEPT_BATCHES = 4
 STATE = ("leader_cell", "follower_off", "leader_of", "energy", "placement_L", "omega_L",
          "omega_F", "popularity", "cell_requests")  # fmt: skip
 
@@ -110,7 +116,7 @@ class RolloutPlanner:
     def __init__(
         self, sim: Simulator, base_policy: Coordinator, horizon: int = 8, mc: int = 4,
         seed: int = 7, decisions: tuple[str, ...] = DECIDED, popularity: str = "known",
-        positions: str = "exact",
+        positions: str = "exact", compact: bool = True,
     ) -> None:  # fmt: skip
         if sim.B != 1:
             raise ValueError(f"RolloutPlanner plans for one environment, got batch_size={sim.B}")
@@ -129,7 +135,9 @@ class RolloutPlanner:
         if positions not in POSITIONS:
             raise ValueError(f"positions={positions!r}: must be one of {list(POSITIONS)}")
         self.popularity, self.positions = popularity, positions
-        self._dev_src: NDArray | None = None  # the episode whose devices the copies hold
+        # the devices whose in-cell draws _dev_pos holds (positions="cell")
+        self._dev_src: NDArray | None = None
+        self._dev_pos: NDArray | None = None
         # The episode the futures belong to: None keys them by (seed, slot, future) only, as
         # algo=rollout does; an int (a collection episode's seed) draws them per episode, so
         # the label noise of two episodes is independent.
@@ -142,9 +150,13 @@ class RolloutPlanner:
         n = sim.sc.action_counts
         self.width = {d: (getattr(sim, "M" if d == "lt" else "N"), n[d]) for d in self.decisions}
         self.n_cand = 1 + sum(k * (a - 1) for k, a in self.width.values())
-        self.batch = Simulator(sim.sc, batch_size=self.n_cand * mc, seed=0)
-        self.batch.draw_under_override = False  # every slot's requests are the futures'
-        self.policy = base_policy.on(self.batch)
+        # compact: only the valid candidates are rows (a masked change would replay the base
+        # row); the rows' values are the same either way (tested), the cost is not.
+        self.compact = bool(compact)
+        self._base_policy = base_policy
+        self._batches: OrderedDict[int, list[Any]] = OrderedDict()  # n -> [sim, policy, devices]
+        self.batch, self.policy = self._batch(self.n_cand)  # the last gains' batch
+        self.last_rows = 0  # rows x slots the last ``gains`` simulated (planner slots)
 
     # -------------------------------------------------------------- futures
     def _futures(self, sim: Simulator, H: int) -> tuple[NDArray, NDArray]:
@@ -181,24 +193,49 @@ class RolloutPlanner:
         counts = np.bincount(req[0][req[0] >= 0], minlength=C)
         return np.lexsort((rng.random(C), -counts))  # most requested first, ties at random
 
-    def _load_devices(self, sim: Simulator) -> None:
-        """When ``sim``'s devices are new (a new episode), place them in every row of the batch:
-        as they are (``positions="exact"``), or drawn per future inside their small cells."""
+    def _batch(self, n: int) -> tuple[Simulator, Coordinator]:
+        """The rollout batch of ``n`` candidates x ``mc`` futures and the base policy bound to it,
+        made on first use; the last few sizes are kept (a batch holds B x K device arrays)."""
+        if n in self._batches:
+            self._batches.move_to_end(n)
+        else:
+            b = Simulator(self.sc, batch_size=n * self.mc, seed=0)
+            b.draw_under_override = False  # every slot's requests are the futures'
+            pol = self._base_policy.on(b)
+            pol.planner = None  # the rollouts play the base policy (algo=rollout plans with it)
+            self._batches[n] = [b, pol, None]
+            if len(self._batches) > KEPT_BATCHES:
+                self._batches.popitem(last=False)
+        b, pol, _ = self._batches[n]
+        return b, pol
+
+    def _load_devices(self, sim: Simulator, n: int) -> None:
+        """When the batch of ``n`` candidates does not hold ``sim``'s devices (a new episode),
+        place them in every row: as they are (``positions="exact"``), or drawn per future
+        inside their small cells."""
         src = sim.device_pos[0]
-        if self._dev_src is not None and np.array_equal(self._dev_src, src):
+        entry = self._batches[n]
+        if entry[2] is not None and np.array_equal(entry[2], src):
             return
-        self._dev_src = src.copy()
+        entry[2] = src.copy()
+        b = entry[0]
         if self.positions == "exact":
-            self.batch.set_devices(np.repeat(sim.device_pos[:1], self.batch.B, axis=0))
+            b.set_devices(np.repeat(sim.device_pos[:1], b.B, axis=0))
             return
-        sc, cell = self.sc, sim.device_cell[0]
+        if self._dev_src is None or not np.array_equal(self._dev_src, src):
+            self._dev_src, self._dev_pos = src.copy(), self._cell_positions(sim)
+        b.set_devices(np.tile(self._dev_pos, (n, 1, 1)))  # row = cand * mc + j
+
+    def _cell_positions(self, sim: Simulator) -> NDArray[np.float64]:
+        """Each future's device positions (mc, K, 2): uniform inside each device's small cell
+        (devices off the lattice, which no UAV serves, keep their positions)."""
+        sc, src, cell = self.sc, sim.device_pos[0], sim.device_cell[0]
         inside = cell >= 0
         ij = np.stack(np.divmod(np.maximum(cell, 0), sim.Gc), axis=-1)  # (K, 2) lattice indices
         u = np.random.default_rng(self._key(sim.K, 0xCE11)).random((self.mc, sim.K, 2))
         u = np.minimum(u, 1.0 - 1e-9)  # (ij + u) q / q must floor to ij: the same cell
         drawn = sim.o + (ij[None] + u) * sc.q
-        pos = np.where(inside[None, :, None], drawn, src[None])  # (mc, K, 2)
-        self.batch.set_devices(np.tile(pos, (self.n_cand, 1, 1)))  # row = cand * mc + j
+        return np.where(inside[None, :, None], drawn, src[None])
 
     # ----------------------------------------------------------- candidates
     def _candidates(self, obs: dict, base: dict) -> tuple[dict, list]:
@@ -230,18 +267,24 @@ class RolloutPlanner:
         req, pop = self._futures(sim, H)
         acts, index = self._candidates(obs, base)
         mc = self.mc
-        rows = {k: np.repeat(v, mc, axis=0) for k, v in acts.items()}  # row = cand * mc + j
-        b = self.batch
-        self._load_devices(sim)
+        valid = np.concatenate([[True], *(v for *_, v in index)])  # row 0: the base action
+        keep = np.flatnonzero(valid) if self.compact else np.arange(self.n_cand)
+        n = keep.size
+        rows = {k: np.repeat(v[keep], mc, axis=0) for k, v in acts.items()}  # row = cand * mc + j
+        b, policy = self.batch, self.policy = self._batch(n)
+        self._load_devices(sim, n)
         load_state(b, sim, devices=False)
-        self.policy.rng = CommonDraws(np.random.default_rng(self._key(sim.t, mc)), mc)
+        policy.rng = CommonDraws(np.random.default_rng(self._key(sim.t, mc)), mc)
         value = np.zeros(b.B)
         for h in range(H):
             if h:
-                rows, _ = self.policy.act(b.observe(), 0.0)
-            value += b.step(rows, requests=np.tile(req[:, h], (self.n_cand, 1)))["ee"]
-            b.popularity = np.tile(pop[:, h], (self.n_cand, 1))
-        v = self.last_values = value.reshape(self.n_cand, mc)  # kept for diagnostics
+                rows, _ = policy.act(b.observe(), 0.0)
+            value += b.step(rows, requests=np.tile(req[:, h], (n, 1)))["ee"]
+            b.popularity = np.tile(pop[:, h], (n, 1))
+        self.last_rows = b.B * H
+        v = np.repeat(value[:mc][None], self.n_cand, axis=0)  # a masked change replays the base
+        v[keep] = value.reshape(n, mc)
+        self.last_values = v  # kept for diagnostics
         diff = v[1:] - v[0]  # paired over the common futures
         g_mean, g_se = diff.mean(axis=1), diff.std(axis=1, ddof=1) / np.sqrt(mc)
         out_m, out_s, out_b = {}, {}, {}
