@@ -90,17 +90,18 @@ def main() -> None:
     slots = states(sc, args.slots)
     print(f"M={sc.M} N={sc.N} K={sc.K}; {args.slots} slots, mc {args.mc}, horizon {args.horizon}")
     print(
-        "| decisions | slots/s compact | slots/s full | speed-up | SE full (mc) "
-        "| SE compact (mc) at equal cost | SE ratio |"
+        "| decisions | rows compact / full | slots/s compact | slots/s full | speed-up "
+        "| SE full (mc) | SE compact (mc) at equal cost | SE ratio |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for dec in SETS:
         t_c, _, r_c = label(slots, dec, args.mc, args.horizon, True)
         t_f, se_f, r_f = label(slots, dec, args.mc, args.horizon, False)
         mc_eq = max(2, int(args.mc * t_f / t_c))
         _, se_c, _ = label(slots, dec, mc_eq, args.horizon, True)
         print(
-            f"| {'+'.join(dec).upper()} | {1 / t_c:.1f} | {1 / t_f:.1f} | {t_f / t_c:.2f}x "
+            f"| {'+'.join(dec).upper()} | {r_c / r_f:.2f} | {1 / t_c:.1f} | {1 / t_f:.1f} "
+            f"| {t_f / t_c:.2f}x "
             f"| {se_f:.2f} ({args.mc}) | {se_c:.2f} ({mc_eq}) | {se_c / se_f:.2f} |"
         )
 
