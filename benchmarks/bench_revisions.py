@@ -4,8 +4,8 @@ The other revision is checked out into a temporary git worktree; both trees run 
 (this file, ``--worker``) in subprocesses, interleaved round by round so that both see the same
 load. The worker steps each benchmark scenario with actions drawn from the WHOLE action space
 (masked choices included, so refusals, conflicts, returns and switches all occur), saves every
-slot record, and times ``Simulator.step`` (B = 1 and B = 16 at paper scale) and tabular training
-(``bench_train``-style: shared tables, B = 16). Exit status 1 when a record differs.
+slot record, and times ``Simulator.step`` (B = 1 and B = 16 at paper scale) and tabular and DQN
+training (``bench_train``-style: B = 16). Exit status 1 when a record differs.
 
 Usage:
   python benchmarks/bench_revisions.py --against HEAD~1           # records + speed (about 2 min)
@@ -131,17 +131,20 @@ def worker_speed(out: Path) -> None:
             if sim.done:
                 obs = sim.reset()
         res[f"step_B{B}_us"] = statistics.median(times[200:]) * 1e6
-    res["tabular_slots_per_s"] = _tabular_speed()
+    res["tabular_slots_per_s"] = _training_speed("tabular", 6)
+    res["dqn_slots_per_s"] = _training_speed("dqn", 2)
     out.write_text(json.dumps(res))
 
 
-def _tabular_speed() -> float:
-    """Training env-slots/s of tabular RLDC (printed states, shared tables, B = 16), as the run's
-    own summary reports it (``slots_per_s``), through the CLI of the checked-out revision."""
+def _training_speed(learner: str, episodes: int) -> float:
+    """Training env-slots/s of ``learner`` (RLDC, all six decisions learned, B = 16, the paper
+    scenario), as the run's own summary reports it (``slots_per_s``), through the CLI of the
+    checked-out revision (tabular: printed states, shared tables; dqn: its defaults, 1 thread)."""
     with tempfile.TemporaryDirectory() as tmp:
         mod = "rldc.cli.train" if Path("rldc/cli/train.py").exists() else "rldc.train"
-        over = ["learner=tabular", "train.batch_envs=16", "train.episodes=6", "eval.every=100",
-                "eval.episodes=1", "progress=off", f"hydra.run.dir={tmp}/run"]  # fmt: skip
+        over = [f"learner={learner}", "train.batch_envs=16", f"train.episodes={episodes}",
+                "eval.every=100", "eval.episodes=1", "progress=off", "tensorboard=false",
+                f"hydra.run.dir={tmp}/run"]  # fmt: skip
         subprocess.run([sys.executable, "-m", mod, *over], check=True, capture_output=True)
         return float(json.loads((Path(tmp) / "run" / "summary.json").read_text())["slots_per_s"])
 
