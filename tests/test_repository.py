@@ -166,3 +166,55 @@ def test_scripts_are_thin_command_lines() -> None:
         if p.name not in _LONG_SCRIPTS and (n := len(p.read_text().splitlines())) > 80
     }
     assert not long, f"scripts over 80 lines (move the logic into rldc/analysis/): {long}"
+
+
+# Functions of rldc/ longer than 80 lines, each with a comment in its body that says why it is
+# kept whole ("Longer than 80 lines, kept whole: <why>"). All three are per-slot hot paths whose
+# throughput docs/performance.md measures; every other function is split below 80 lines.
+_LONG_FUNCTIONS = {
+    "rldc/envs/features.py:FeatureEncoder.encode",
+    "rldc/learners/tabular.py:TabularQ.update",
+    "rldc/sim/motion.py:resolve",
+}
+_WHY = "# Longer than 80 lines, kept whole:"
+
+
+def _functions(path) -> list[tuple[str, int, str]]:
+    """(qualified name, length in lines, source) of every function in ``path``."""
+    import ast
+
+    text = path.read_text()
+    lines = text.splitlines()
+    out = []
+
+    def walk(node, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.ClassDef):
+                walk(child, f"{prefix}{child.name}.")
+            elif isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                body = "\n".join(lines[child.lineno - 1 : child.end_lineno])
+                out.append((prefix + child.name, child.end_lineno - child.lineno + 1, body))
+                walk(child, f"{prefix}{child.name}.")
+
+    walk(ast.parse(text), "")
+    return out
+
+
+def test_no_function_of_the_library_is_over_80_lines_unless_it_says_why() -> None:
+    long, unexplained, found = [], [], set()
+    for path in sorted((REPO / "rldc").rglob("*.py")):
+        rel = path.relative_to(REPO).as_posix()
+        for name, n, body in _functions(path):
+            if n <= 80:
+                continue
+            key = f"{rel}:{name}"
+            found.add(key)
+            if key not in _LONG_FUNCTIONS:
+                long.append(f"{key} ({n} lines)")
+            elif _WHY not in body:
+                unexplained.append(key)
+    assert not long, f"functions over 80 lines (split them): {long}"
+    assert not unexplained, f"say why these are kept whole ({_WHY!r}): {unexplained}"
+    assert found == _LONG_FUNCTIONS, (
+        f"no longer over 80 lines, drop them: {_LONG_FUNCTIONS - found}"
+    )

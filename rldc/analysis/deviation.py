@@ -77,15 +77,63 @@ class DeviationLearner:
         self.inner.load_state_dict(d)
 
 
+def _decisions_to_study(c: dict[str, Any], coord: Any, decisions: Sequence[str] | None) -> list:
+    """The decisions a tabular run's study re-learns; ValueError naming what is wrong."""
+    if c["learner"]["kind"] != "tabular":
+        kind = c["learner"]["kind"]
+        raise ValueError(f"deviation study needs a tabular run, got learner.kind={kind}")
+    if not coord.learners:
+        raise ValueError("the run learns no decision")
+    todo = list(decisions or coord.learners)
+    unknown = [d for d in todo if d not in coord.learners]
+    if unknown:
+        raise ValueError(f"decisions {unknown} are not learned here ({list(coord.learners)})")
+    return todo
+
+
+def _measure(
+    w: DeviationLearner, esim: Any, ecoord: Any, rngs: dict, eval_episodes: int, T: int
+) -> tuple[list[float], list[float], int]:
+    """The agent's own mean reward per slot and E^effi (bit/J) on each evaluation episode, and
+    its active slots in all of them."""
+    from rldc.run.experiment import evaluate_episodes
+
+    own, ee, active = [], [], 0
+    for i in range(eval_episodes):  # one at a time: the agent's own reward per episode
+        w.reset_record()
+        (res,) = evaluate_episodes(esim, ecoord, 1, rngs, first=i, learn=True)
+        own.append(w.reward_sum / T)
+        ee.append(res["ee_mean"])
+        active += w.active_slots
+    return own, ee, active
+
+
+def _gap_row(
+    agent: int, before: tuple[list[float], list[float], int],
+    after: tuple[list[float], list[float], int], seen: float,
+) -> dict[str, Any]:  # fmt: skip
+    """One decision's result: the agent's own reward per slot (and E^effi, bit/J, and its active
+    slots) before and after re-learning, and the paired gap with its 95% interval."""
+    (own_b, ee_b, act_b), (own_a, ee_a, act_a) = before, after
+    gap = mean_ci(a - b for a, b in zip(own_a, own_b))
+    b_est, a_est = mean_ci(own_b), mean_ci(own_a)
+    return {
+        "agent": agent,
+        "before_mean": b_est.mean, "before_ci95": b_est.ci95,
+        "after_mean": a_est.mean, "after_ci95": a_est.ci95,
+        "gap_mean": gap.mean, "gap_ci95": gap.ci95,
+        "gap_significant": bool(math.isfinite(gap.ci95) and (gap.low > 0 or gap.high < 0)),
+        "ee_before_mean": float(np.mean(ee_b)), "ee_after_mean": float(np.mean(ee_a)),
+        "active_slots_before": act_b, "active_slots_after": act_a,
+        "eval_states_seen": seen,
+        "before": own_b, "after": own_a,
+    }  # fmt: skip
+
+
 def deviation_study(
-    run_dir: str | Path,
-    *,
-    episodes: int = 20,
-    eval_episodes: int = 10,
-    agent: int = 0,
-    epsilon: float | None = None,
-    decisions: Sequence[str] | None = None,
-) -> dict[str, Any]:
+    run_dir: str | Path, *, episodes: int = 20, eval_episodes: int = 10, agent: int = 0,
+    epsilon: float | None = None, decisions: Sequence[str] | None = None,
+) -> dict[str, Any]:  # fmt: skip
     """Unilateral re-learning from a trained tabular run (the empirical gap to equilibrium).
 
     All learners are frozen greedy. For each learned decision, ``agent`` alone continues
@@ -98,21 +146,13 @@ def deviation_study(
     episode); the gap is the paired mean of after - before with a 95% t interval over evaluation
     episodes. Trained tables are restored between decisions.
     """
-    from rldc.run.experiment import evaluate_episodes, load_run, run_episode
+    from rldc.run.experiment import load_run, run_episode
     from rldc.run.seeds import train_seed
 
     run = load_run(run_dir, device="cpu")
     c, sim, coord, rngs = run.config, run.sim, run.coord, run.rngs
-    if c["learner"]["kind"] != "tabular":
-        kind = c["learner"]["kind"]
-        raise ValueError(f"deviation study needs a tabular run, got learner.kind={kind}")
-    if not coord.learners:
-        raise ValueError("the run learns no decision")
+    todo = _decisions_to_study(c, coord, decisions)
     eps = float(c["learner"]["epsilon"] if epsilon is None else epsilon)
-    todo = list(decisions or coord.learners)
-    unknown = [d for d in todo if d not in coord.learners]
-    if unknown:
-        raise ValueError(f"decisions {unknown} are not learned here ({list(coord.learners)})")
     trained = {d: copy.deepcopy(lr.state_dict()) for d, lr in coord.learners.items()}
     wrappers = {d: DeviationLearner(lr) for d, lr in coord.learners.items()}
     coord.learners = wrappers  # the coordinator calls act/update on the wrappers
@@ -121,14 +161,7 @@ def deviation_study(
     start = int(run.state.get("episode", c["train"]["episodes"]))
 
     def measure(w: DeviationLearner) -> tuple[list[float], list[float], int]:
-        own, ee, active = [], [], 0
-        for i in range(eval_episodes):  # one at a time: the agent's own reward per episode
-            w.reset_record()
-            (res,) = evaluate_episodes(esim, ecoord, 1, rngs, first=i, learn=True)
-            own.append(w.reward_sum / T)
-            ee.append(res["ee_mean"])
-            active += w.active_slots
-        return own, ee, active
+        return _measure(w, esim, ecoord, rngs, eval_episodes, T)
 
     saved_rngs = {k: r.bit_generator.state for k, r in rngs.items()}
     # Coverage: the share of greedy evaluation decisions taken in a state the agent's table holds
@@ -159,19 +192,8 @@ def deviation_study(
             run_episode(sim, coord, seed=train_seed(c["seed"], start + k), epsilon=eps, learn=True)
         w.learning, w.epsilon = False, 0.0
         after, ee_after, act_after = measure(w)
-        gap = mean_ci(a - b for a, b in zip(after, before))
-        b_est, a_est = mean_ci(before), mean_ci(after)
-        results[d] = {
-            "agent": agent,
-            "before_mean": b_est.mean, "before_ci95": b_est.ci95,
-            "after_mean": a_est.mean, "after_ci95": a_est.ci95,
-            "gap_mean": gap.mean, "gap_ci95": gap.ci95,
-            "gap_significant": bool(math.isfinite(gap.ci95) and (gap.low > 0 or gap.high < 0)),
-            "ee_before_mean": float(np.mean(ee_before)), "ee_after_mean": float(np.mean(ee_after)),
-            "active_slots_before": act_before, "active_slots_after": act_after,
-            "eval_states_seen": coverage[d],
-            "before": before, "after": after,
-        }  # fmt: skip
+        results[d] = _gap_row(agent, (before, ee_before, act_before),
+                              (after, ee_after, act_after), coverage[d])  # fmt: skip
     for name, lr in wrappers.items():
         lr.load_state_dict(trained[name])
     return {

@@ -272,6 +272,9 @@ class FeatureEncoder:
     ) -> tuple[NDArray | None, NDArray | None, NDArray | None]:
         """(leader features, follower features, DC's per-leader block), float32; None for the
         role not asked for."""
+        # Longer than 80 lines, kept whole: the leader and follower blocks share the windows,
+        # counts and plan computed once per slot here, and this is the DQN learners' per-slot hot
+        # path (docs/performance.md, benchmarks/bench_revisions.py's dqn_slots_per_s).
         if role not in (None, "leader", "follower"):
             raise ValueError(f"role={role!r}: must be 'leader', 'follower' or None")
         sc, M, N, C, Gc = self.sc, self.M, self.N, self.C, self.Gc

@@ -48,6 +48,8 @@ and ``RLDCTorchEnv(seed=s).reset()`` gives the same episode as ``env.set_seed(s)
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -131,6 +133,17 @@ class RLDCTorchEnv(EnvBase):
         def gshape(g: str, *tail: int) -> tuple[int, ...]:
             return (*lead, n_g[g], *tail)
 
+        obs_spec = self._observation_spec(gshape)
+        self._set_specs(obs_spec, gshape, actions, reward, state)
+        self._on_cpu = self.device is None or self.device.type == "cpu"
+        self._last_ee = np.zeros((1, 1), np.float32)  # "ee" of the last transition
+        self._obs = self.sim.observe()
+        self._output(self._obs, record=None)  # attach the first masks
+
+    def _observation_spec(self, gshape: Callable[..., tuple[int, ...]]) -> Callable:
+        """``obs_spec(group)``: the group's observation spec (printed states bounded by
+        ``spaces.observation_highs``, or the unbounded feature vectors); sets the slices."""
+        sc = self.scenario
         if self._features is None:
             lead_hi, fol_hi = spaces.observation_highs(sc)
             self.leader_slices = _slices({k: len(v) for k, v in lead_hi.items()})
@@ -151,6 +164,14 @@ class RLDCTorchEnv(EnvBase):
             def obs_spec(g: str):
                 return Unbounded(shape=gshape(g, dims[g]), dtype=torch.float32)
 
+        return obs_spec
+
+    def _set_specs(
+        self, obs_spec: Callable, gshape: Callable[..., tuple[int, ...]], actions: str,
+        reward: str, state: bool,
+    ) -> None:  # fmt: skip
+        """The observation, action, reward and done specs of both groups (and ``state``)."""
+        lead, n_g = self._lead, self.n_agents
         n_flat = {"leader": self.n_leader_actions, "follower": self.n_follower_actions}
         obs_groups, act_groups, rew_groups, done_groups = {}, {}, {}, {}
         for g in GROUPS:
@@ -195,10 +216,6 @@ class RLDCTorchEnv(EnvBase):
             **done_groups,
             shape=lead,
         )
-        self._on_cpu = self.device is None or self.device.type == "cpu"
-        self._last_ee = np.zeros((1, 1), np.float32)  # "ee" of the last transition
-        self._obs = self.sim.observe()
-        self._output(self._obs, record=None)  # attach the first masks
 
     # ------------------------------------------------------------------ helpers
     def _to_torch(self, x: np.ndarray) -> torch.Tensor:

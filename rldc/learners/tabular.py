@@ -161,6 +161,9 @@ class TabularQ:
         ``done=True`` drops the bootstrap term. Inactive agents are left untouched and their state
         key is not inserted.
         """
+        # Longer than 80 lines, kept whole: checks, TD target and the per-agent writes run once
+        # per decision per slot, the tabular learner's hot path (docs/performance.md); the
+        # checks convert the arguments the target then reads.
         n = self.n_agents
         self._check_keys("keys", keys)
         self._check_keys("next_keys", next_keys)

@@ -179,6 +179,13 @@ class Scenario:
 
     def validate(self) -> Scenario:
         """Raise ValueError naming the first bad parameter, its value and the allowed range."""
+        self._check_types()
+        self._check_values()
+        self._check_geometry()
+        return self
+
+    def _check_types(self) -> None:
+        """Integers, switches and numbers, and the counts' lower bounds."""
         ints = ("M", "N", "K", "C", "S_L", "S_F", "l_over_q", "T", "shift_every", "n_hotspots")
         for name in ints:
             val = getattr(self, name)
@@ -205,6 +212,9 @@ class Scenario:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, int | float):
                 raise ValueError(f"{name}={val!r}: must be a number")
+
+    def _check_values(self) -> None:
+        """Each parameter's own range (signs, probabilities, the named choices)."""
         positive = (
             "W", "q", "H_L", "H_F", "v", "tau", "B", "f_c", "p_I", "p_F", "kappa", "f_L", "f_F",
             "xi", "U_tip", "v0", "rho", "s", "A", "E_max", "E_unit", "hotspot_sigma",
@@ -239,6 +249,9 @@ class Scenario:
             raise ValueError(
                 f"follower_motion={self.follower_motion!r}: must be one of {FOLLOWER_MOTION}"
             )
+
+    def _check_geometry(self) -> None:
+        """What the parameters must satisfy together: altitudes, grids, swarms, battery."""
         if self.H_L <= self.H_F:
             raise ValueError(
                 f"H_L={self.H_L}: must be > H_F={self.H_F} (leaders fly above followers)"
@@ -265,7 +278,6 @@ class Scenario:
                 )
         if self.E_unit > self.E_max:
             raise ValueError(f"E_unit={self.E_unit}: must be in (0, E_max={self.E_max}]")
-        return self
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of every parameter."""

@@ -153,6 +153,9 @@ def resolve(
     override a "stay"; contested cells go to the lowest index; constraint (10) keeps each swarm's
     highest-index leaver when all its members would leave. ``a_mv`` is LT then FT, (B, M + N).
     """
+    # Longer than 80 lines, kept whole: ER, LT, DC, FT and constraint (10) read and rewrite
+    # the same (B, A) arrays in place (ok, move, target, claim, lost) in Algorithm 1's order,
+    # and at B = 1 a step costs its numpy calls and Python overhead (docs/performance.md).
     sc, B, M, N, tab = sim.sc, sim.B, sim.M, sim.N, sim.tab
     leader_of, key = sim.leader_of, st.key
 
