@@ -170,7 +170,7 @@ class RolloutPlanner:
             u = rng.random((H, 2, K))
             rank = self._ranking(sim, rng)
             for h in range(H):
-                typ = rank[demand.zipf_rank(sim.zipf_cdf, sim._zipf_bins, u[h, 1])]
+                typ = rank[demand.zipf_rank(sim.zipf_cdf, sim.st.zipf_bins, u[h, 1])]
                 req[j, h] = np.where(u[h, 0] < sc.p_request, typ, -1)
                 if (t + h + 1) % sc.shift_every == 0:
                     rank = np.argsort(rng.random(C))

@@ -106,7 +106,7 @@ class Simulator:
         pop = ranks**-sc.zipf_s
         self.zipf_cdf = np.cumsum(pop / pop.sum())
         self.zipf_cdf[-1] = 1.0
-        self.st.zipf_bins = self._zipf_bins = rank_bins(self.zipf_cdf)  # rollout.py reads _zipf_bins
+        self.st.zipf_bins = rank_bins(self.zipf_cdf)
         self.st.action_n = sc.action_counts  # the one place: Scenario.action_counts
         self.st.absent_L = sc.leaders_absent  # D15 followers_only: leaders take no part
         self.st.no_dele = sc.no_swarm and not sc.flat  # D15 swarm_geometry: DC stays, TD = 0
