@@ -422,3 +422,24 @@ def test_cli_refuses_zero_rounds_in_one_line_and_writes_nothing(tmp_path: Path) 
     assert p.returncode == 2, p.stderr
     assert len(lines) == 1 and "learner.rounds=0: must be " in lines[0]
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_pooled_refit_of_one_run_replays_the_runs_own_fit(tmp_path: Path) -> None:
+    """refit_pooled on one run, with the run's fit seed and margin, fits the same head and plays
+    the run's own test values (an oracle: the run system's fit and evaluation); pooling the run
+    twice doubles the rows; a decision the run did not learn is refused in one line."""
+    from rldc.analysis.expert import refit_pooled
+    from rldc.run.experiment import train
+
+    c = json.loads(json.dumps(EXPERT))
+    c["learner"].update(decisions=["lt"], rounds=1, margins=[20.0])
+    run = train(c, tmp_path / "run")
+    seed = S.decision_seed(0, "lt")  # round 0's fit
+    kw = dict(hidden=16, epochs=2, margins=[20.0], seed=seed, validation_episodes=1, episodes=2)
+    out = refit_pooled([tmp_path / "run"], **kw)
+    assert out["values"] == run["eval_ee"] and out["margin"] == 20.0
+    assert out["ratio"] == pytest.approx(run["ratio_greedy"])
+    twice = refit_pooled([tmp_path / "run"] * 2, **kw)
+    assert twice["rows"] == 2 * out["rows"] and twice["layouts"] == 2 * out["layouts"] == 8
+    with pytest.raises(ValueError, match="no ft labels"):
+        refit_pooled([tmp_path / "run"], decision="ft", **kw)

@@ -1,6 +1,7 @@
 """Tables of ``learner=expert`` runs: one row a seed (docs/figures/expert_*.csv) and the rounds'
 curve (the ratio to greedy against rounds, env-slots and wall time), with Student-t intervals
-over seeds for the recipe and over episodes for each seed."""
+over seeds for the recipe and over episodes for each seed; and :func:`refit_pooled`, one head
+fitted on the labels of several runs (what more layouts buy, without collecting them again)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from rldc.run.stats import mean_ci
 
-__all__ = ["COLUMNS", "expert_rows", "recipe_line", "round_rows", "write_csv"]
+__all__ = ["COLUMNS", "expert_rows", "recipe_line", "refit_pooled", "round_rows", "write_csv"]
 
 #: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
 #: ratios to greedy on the same episodes (``ratio_ci95`` over episodes), ``ratio_of_means`` the
@@ -89,3 +90,56 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+
+
+def refit_pooled(
+    runs: Sequence[str | Path], *, decision: str = "lt", members: int = 1, hidden: int = 128,
+    epochs: int = 30, margins: Sequence[float] = (0.0, 25.0, 50.0, 100.0), seed: int = 12345,
+    validation_first: int = 1000, validation_episodes: int = 50, episodes: int = 200,
+) -> dict[str, Any]:  # fmt: skip
+    """Fit one ``decision`` head on every round's labels of ``runs`` (their checkpoints; the
+    runs' layouts are disjoint when their seeds differ), choose the margin on the validation
+    episodes and play the test episodes 0..``episodes``-1 against greedy on the same episodes.
+    Returns the rows and layouts pooled, the fit's (train, held-out) MSE, the validation ratio
+    per margin, the margin, and the test's mean of per-episode ratios (with its interval over
+    episodes), ratio of means, and the test values (bit/J)."""
+    from rldc.learners.expert import ExpertConfig, fit_heads, learned_sources, make_policy
+    from rldc.run import seeds as S
+    from rldc.run.checkpoint import load_checkpoint
+    from rldc.run.config import scenario_from_cfg
+    from rldc.run.evaluation import evaluate, run_config
+    from rldc.sim.simulator import Simulator
+
+    if not runs:
+        raise ValueError("refit_pooled: no runs given")
+    configs = [run_config(r) for r in runs]
+    if any(c["env"] != configs[0]["env"] or c["algo"] != configs[0]["algo"] for c in configs):
+        raise ValueError("refit_pooled: the runs' env or algo differ; pool runs of one system")
+    rows, layouts = [], 0
+    for run, c in zip(runs, configs, strict=True):
+        state = load_checkpoint(Path(run) / "checkpoint.pt")[1]["expert"]
+        if decision not in (state["rounds"][0] if state["rounds"] else {}):
+            raise ValueError(f"{run}: no {decision} labels (learner.decisions of the run)")
+        rows += [{decision: r[decision]} for r in state["rounds"]]
+        layouts += c["learner"]["layouts"] * len(state["rounds"])
+    cfg = ExpertConfig(decisions=[decision], members=members, hidden=hidden, epochs=epochs)
+    cfg.validate()
+    heads, mse = fit_heads(rows, [decision], cfg, {decision: seed})
+    sim = Simulator(scenario_from_cfg(configs[0]), batch_size=1, seed=0)
+    sources = learned_sources(configs[0]["algo"], [decision])
+
+    def play(h: dict[str, Any], m: float, n: int, first: int) -> np.ndarray:
+        rng = S.rules_rng(0)  # re-seeded every evaluation episode: any seed plays the same
+        pol = make_policy(sim, h, sources, m, rng)
+        return np.asarray(evaluate(sim, pol, n, {"rules": rng}, first))
+
+    val_greedy = play({}, 0.0, validation_episodes, validation_first)
+    val = {float(m): float((play(heads, float(m), validation_episodes, validation_first)
+                            / val_greedy).mean()) for m in margins}  # fmt: skip
+    margin = max(val, key=val.get)
+    v, g = play(heads, margin, episodes, 0), play({}, 0.0, episodes, 0)
+    r = v / g
+    return {"runs": len(runs), "rows": int(sum(x[decision]["x"].shape[0] for x in rows)),
+            "layouts": layouts, "mse": mse[decision], "validation": val, "margin": margin,
+            "ratio": float(r.mean()), "ratio_ci95": mean_ci(r.tolist()).ci95,
+            "ratio_of_means": float(v.mean() / g.mean()), "values": v.tolist()}  # fmt: skip
