@@ -33,8 +33,9 @@ IQL_VARIANTS = {
 # docs/comparison.md (scripts/comparison.sh's BEST) and the greedy heuristic.
 RLDC_ARMS = (
     ("rldc DQN", ["learner=dqn"]),
-    ("rldc DQN best", ["learner=dqn", "rewards=aligned", "learner.guide=1.0",
-                       "learner.epsilon_start=0.3", "learner.sigma=0.5", "learner.dueling=true"]),
+    ("rldc DQN best", ["learner=dqn", "rewards=aligned", "learner.explore.guide=1.0",
+                       "learner.explore.epsilon_start=0.3", "learner.sigma=0.5",
+                       "learner.dueling=true"]),
     ("greedy", ["algo=greedy"]),
 )  # fmt: skip
 

@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 EVAL="eval.episodes=10 hydra/launcher=joblib hydra.launcher.n_jobs=2 progress=off"
 # The best deep RLDC configuration (docs/deep.md): aligned rewards, heuristic-guided exploration,
 # dueling double DQN, discount 0.5.
-BEST="learner=dqn rewards=aligned learner.guide=1.0 learner.epsilon_start=0.3 learner.sigma=0.5 learner.dueling=true learner.checkpoint_replay=false"
+BEST="learner=dqn rewards=aligned learner.explore.guide=1.0 learner.explore.epsilon_start=0.3 learner.sigma=0.5 learner.dueling=true learner.checkpoint_replay=false"
 S=runs/sweeps
 stage=${1:-all}
 if [[ $stage == all || $stage == paper ]]; then

@@ -1,4 +1,4 @@
-"""Anchored acting (``learner.anchor``): residual acting over the guide rule."""
+"""Anchored acting (``learner.explore.anchor``): residual acting over the guide rule."""
 
 from __future__ import annotations
 
@@ -33,10 +33,10 @@ def test_anchored_choice_by_hand() -> None:
 
 @pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf, "x", True])
 def test_anchor_setting_is_range_checked(bad) -> None:
-    with pytest.raises(ValueError, match=r"^anchor="):
-        DQNConfig(anchor=bad)
-    with pytest.raises(ValueError, match=r"^anchor="):
-        TabularConfig(anchor=bad)
+    with pytest.raises(ValueError, match=r"^explore\.anchor="):
+        DQNConfig(explore={"anchor": bad})
+    with pytest.raises(ValueError, match=r"^explore\.anchor="):
+        TabularConfig(explore={"anchor": bad})
 
 
 def _records(sim: Simulator, coord: Coordinator, seed: int) -> list[dict]:

@@ -184,6 +184,26 @@ def _main_train(args: list[str], capsys) -> tuple[int, str, str]:
     return code, out, err
 
 
+def test_a_flat_exploration_key_is_refused_naming_its_group(tmp_path: Path, capsys) -> None:
+    """The exploration settings live in learner.explore: a flat key is one line naming the key
+    now, exit 2, nothing written (rldc-train and rldc-eval alike)."""
+    from rldc.cli import evaluate
+
+    out = tmp_path / "run"
+    for old, now in [("learner.epsilon", "learner.explore.epsilon"),
+                     ("learner.epsilon_start", "learner.explore.epsilon_start"),
+                     ("learner.epsilon_decay", "learner.explore.decay"),
+                     ("learner.guide", "learner.explore.guide"),
+                     ("learner.anchor", "learner.explore.anchor")]:  # fmt: skip
+        code, _, err = _main_train([*TINY, f"{old}=0.5", f"hydra.run.dir={out}"], capsys)
+        assert code == 2 and _lines(err) == [f"rldc-train: config error: {old} is now {now}"]
+    assert not out.exists()
+    assert evaluate.main([f"run={out}", "learner.anchor=0.5"]) == 2
+    assert _lines(capsys.readouterr().err) == [
+        "rldc-eval: learner.anchor is now learner.explore.anchor"
+    ]
+
+
 def test_help_lists_groups_and_keys_without_torch() -> None:
     code = (
         "import sys; from rldc.cli.train import main; main(['-h']); print('torch' in sys.modules)"
@@ -197,7 +217,7 @@ def test_help_lists_groups_and_keys_without_torch() -> None:
     for group, choices in [("env", "paper*, capacity_bound, large"), ("learner", "tabular*")]:
         assert any(ln.split()[:1] == [group] and choices in ln for ln in page), group
     for key in ("seed=", "train.episodes=", "train.resume=", "eval.episodes=", "env.<key>=",
-                "learner.anchor=", "threads="):  # fmt: skip
+                "learner.explore.<key>=", "threads="):  # fmt: skip
         assert f"\n  {key}" in text, key
     assert "_schema" not in text and "$" not in text
 
@@ -270,7 +290,8 @@ def test_rldc_eval_takes_rldc_trains_grammar(tmp_path: Path, capsys) -> None:
     train({"env": tiny, "train": {"episodes": 1, "slots": 5}, "eval": {"episodes": 1},
            "progress": "off", "tensorboard": False}, run)  # fmt: skip
     capsys.readouterr()
-    assert evaluate.main([f"run={run}", "eval.episodes=1", "learner.anchor=0", "env=tiny"]) == 0
+    args = [f"run={run}", "eval.episodes=1", "learner.explore.anchor=0", "env=tiny"]
+    assert evaluate.main(args) == 0
     out = capsys.readouterr().out
     assert "no interval (1 episode)" in out and "eval_anchor-0+episodes-1.json" in out
     assert evaluate.main([f"run={run}", "episodes=1", "anchor=0.0"]) == 0  # the same file
@@ -279,7 +300,7 @@ def test_rldc_eval_takes_rldc_trains_grammar(tmp_path: Path, capsys) -> None:
     assert "eval_env.v-30.0+episodes-1.json" in capsys.readouterr().out
     for bad, line in [
         ("seed=1", "rldc-eval: unknown argument 'seed': use run=, eval.episodes= (episodes=), "
-                   "first=, learner.anchor= (anchor=), env=<choice> or env.<key>="),
+                   "first=, learner.explore.anchor= (anchor=), env=<choice> or env.<key>="),
         ("eval.episodes=1,2", "rldc-eval: eval.episodes=1,2: rldc-eval evaluates one setting "
                               "(sweep with a shell loop)"),
         ("env=nope", "rldc-eval: env=nope: no such option (available: capacity_bound, large, "

@@ -375,7 +375,7 @@ def test_resumed_dqn_run_matches_an_uninterrupted_one(tmp_path: Path) -> None:
     over = [o for o in BASE if not o.startswith(("train.episodes", "learner.warmup"))]
     # A constant epsilon: the decay schedule is fixed by the budget a run starts with, so only
     # then is extending a 1-episode run the same as a 2-episode run.
-    over += ["eval.every=1", "learner.warmup=20", "learner.epsilon_decay=0"]
+    over += ["eval.every=1", "learner.warmup=20", "learner.explore.decay=0"]
     full = train(_cfg(over + ["train.episodes=2"]), tmp_path / "full")
     train(_cfg(over + ["train.episodes=1"]), tmp_path / "part")
     resumed = train(

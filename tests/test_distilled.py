@@ -52,7 +52,7 @@ def _own(run: Path, key: str = "eval_ee") -> list[float]:
 @pytest.mark.parametrize("run, learn", [("ltft", ("lt", "ft")), ("ens", ("lt",))])
 def test_app_evaluation_equals_the_expert_runs(make_cfg, fitted, tmp_path, run, learn) -> None:
     """The app's evaluation of the heads (margin 0: their argmax) equals the expert's; at an
-    unreachable margin (learner.anchor) it is greedy's. The evaluation follows a training
+    unreachable margin (learner.explore.anchor) it is greedy's. The evaluation follows a training
     episode, so it also catches heads that change in training (update must learn nothing), and
     the app's inputs missing the rule block (or adding it to a head fitted without), and an
     ensemble read back as one of its members."""
@@ -65,7 +65,7 @@ def test_app_evaluation_equals_the_expert_runs(make_cfg, fitted, tmp_path, run, 
     greedy = _own(heads, "greedy_ee")
     assert not np.allclose(summary["eval_ee"], greedy)  # the heads changed something
     c = validate(make_cfg("algo=distilled", "learner=distilled", "train.episodes=1",
-                          "eval.every=1", "learner.anchor=1e12", *over))  # fmt: skip
+                          "eval.every=1", "learner.explore.anchor=1e12", *over))  # fmt: skip
     np.testing.assert_allclose(train(c, tmp_path / "anchored")["eval_ee"], greedy, rtol=1e-12)
     # rldc-eval of the saved run plays the same heads again
     ev = evaluate_run(tmp_path / "run", episodes=2)["eval_ee"]

@@ -84,7 +84,7 @@ def _fill(head: DQNHead, calls: int, n: int, seed: int = 1) -> None:
         ("storage", "disk"),
         ("reward_norm", "max"),
         ("view", -1),
-        ("epsilon", 1.5),
+        ("explore.epsilon", 1.5),
         ("double", 1),
         ("huber_delta", 0.0),
         ("grad_clip", float("nan")),
@@ -92,8 +92,10 @@ def _fill(head: DQNHead, calls: int, n: int, seed: int = 1) -> None:
     ],
 )
 def test_config_validation_names_key(key: str, value: object) -> None:
+    group, _, leaf = key.rpartition(".")  # a key of a group (explore.epsilon) is set in it
+    settings = {group: {leaf: value}} if group else {key: value}
     with pytest.raises(ValueError, match=rf"^{key}=.*: must be "):
-        DQNConfig(**{"batch_size": 16, key: value})
+        DQNConfig(**{"batch_size": 16, **settings})
 
 
 def test_config_normalises_hidden_tuple() -> None:

@@ -13,9 +13,10 @@ import torch
 
 from rldc.algos.coordinator import DECISIONS, GUIDE_RULES, Coordinator
 from rldc.algos.rules import RULES
+from rldc.learners.base import ExploreConfig
 from rldc.model import rewards as R
 from rldc.model.scenario import Scenario
-from rldc.run.experiment import epsilon_at, train
+from rldc.run.experiment import train
 from rldc.run.seeds import train_seed
 from rldc.sim.plan import leader_next_cell, planned_cells, with_plan
 from rldc.sim.simulator import MOVES, Simulator
@@ -392,12 +393,12 @@ def test_anticipating_greedy_ft_scores_the_cells_of_the_next_grid() -> None:
 
 # ------------------------------------------------------------------ schedule, seeds
 def test_epsilon_over_a_fraction_of_the_budget() -> None:
-    lr = {"epsilon_start": 1.0, "epsilon": 0.1, "epsilon_decay": 0.5}
-    assert epsilon_at(lr, 0, 1000) == 1.0
-    assert epsilon_at(lr, 250, 1000) == pytest.approx(0.55)
-    assert epsilon_at(lr, 500, 1000) == pytest.approx(0.1)
-    assert epsilon_at(lr, 999, 1000) == pytest.approx(0.1)
-    assert epsilon_at({**lr, "epsilon_decay": 0.0}, 0, 1000) == 0.1
+    ex = ExploreConfig(epsilon_start=1.0, epsilon=0.1, decay=0.5)
+    assert ex.epsilon_at(0, 1000) == 1.0
+    assert ex.epsilon_at(250, 1000) == pytest.approx(0.55)
+    assert ex.epsilon_at(500, 1000) == pytest.approx(0.1)
+    assert ex.epsilon_at(999, 1000) == pytest.approx(0.1)
+    assert ExploreConfig(epsilon_start=1.0, epsilon=0.1, decay=0.0).epsilon_at(0, 1000) == 0.1
 
 
 def test_training_seeds_differ_by_episode() -> None:
@@ -490,7 +491,6 @@ def test_record_scalars_recomputed_per_environment() -> None:
 
 def test_guide_replaces_learned_actions_by_the_rule_and_evaluation_ignores_it() -> None:
     from rldc.algos.coordinator import GUIDE_RULES
-    from rldc.run.experiment import guide_at
 
     sim = tiny_sim()
     obs = sim.reset(seed=1)
@@ -508,9 +508,9 @@ def test_guide_replaces_learned_actions_by_the_rule_and_evaluation_ignores_it() 
     plain, _ = coord.act(obs, 0.0, guide=0.0)
     for d in DECISIONS:  # guide 0: the learner's own (the spy's first valid action)
         np.testing.assert_array_equal(plain[d], spies[d].acts[-1]["action"], err_msg=d)
-    lr = {"guide": 1.0, "epsilon_decay": 0.5}
-    assert guide_at(lr, 0, 100) == 1.0 and guide_at(lr, 25, 100) == 0.5
-    assert guide_at(lr, 50, 100) == 0.0 and guide_at({**lr, "guide": 0.0}, 0, 100) == 0.0
+    ex = ExploreConfig(guide=1.0, decay=0.5)
+    assert ex.guide_at(0, 100) == 1.0 and ex.guide_at(25, 100) == 0.5
+    assert ex.guide_at(50, 100) == 0.0 and ExploreConfig(decay=0.5).guide_at(0, 100) == 0.0
 
 
 def test_the_guide_is_the_greedy_algorithm() -> None:

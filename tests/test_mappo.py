@@ -131,7 +131,8 @@ def _cfg(learner: dict, **train) -> dict:
          "learner.minibatch=30: must be a divisor of a rollout's 40 env-slots"),
         ({"rollout_episodes": 3}, {"episodes": 4},
          "learner.rollout_episodes=3: must be a divisor of train.episodes=4"),
-        ({"anchor": 0.5}, {}, "learner.anchor=0.5: must be 0 with learner=mappo"),
+        ({"explore": {"anchor": 0.5}}, {},
+         "learner.explore.anchor=0.5: must be 0 with learner=mappo"),
     ],
 )  # fmt: skip
 def test_bad_settings_are_one_line_naming_the_key(learner, train, line) -> None:

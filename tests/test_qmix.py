@@ -143,7 +143,8 @@ def test_a_qmix_mixer_needs_a_face_with_a_global_state() -> None:
         ({"rollout_episodes": 3}, {"episodes": 4},
          "learner.rollout_episodes=3: must be a divisor of train.episodes=4"),
         ({"buffer_size": 64}, {}, "learner.buffer_size=64: must be >= batch_size=128"),
-        ({"guide": 0.5}, {}, "learner.guide=0.5: must be 0 with learner=qmix"),
+        ({"explore": {"guide": 0.5}}, {},
+         "learner.explore.guide=0.5: must be 0 with learner=qmix"),
         ({}, {}, None),
     ],
 )  # fmt: skip

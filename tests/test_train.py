@@ -210,15 +210,15 @@ def test_bad_dqn_values_refused_with_the_key(make_cfg) -> None:
         ("env.S_L=11", r"env\.S_L=11"),
         ("env.v=0", r"env\.v=0"),
         ("learner.beta=2.0", r"learner\.beta=2\.0"),
-        ("learner.epsilon=-0.1", r"learner\.epsilon"),
+        ("learner.explore.epsilon=-0.1", r"learner\.explore\.epsilon"),
         ("train.episodes=0", r"train\.episodes=0"),
         ("eval.every=0", r"eval\.every=0"),
         ("algo.dc=teleport", r"algo\.dc='teleport'"),
         ("rewards.ap=weekly", r"rewards\.ap"),
         ("rewards.td=never", r"rewards\.td='never'"),
         ("rewards.er=team_spirit", r"rewards\.er='team_spirit'"),
-        ("learner.epsilon_decay=1.5", r"learner\.epsilon_decay=1\.5"),
-        ("learner.guide=-0.1", r"learner\.guide=-0\.1"),
+        ("learner.explore.decay=1.5", r"learner\.explore\.decay=1\.5"),
+        ("learner.explore.guide=-0.1", r"learner\.explore\.guide=-0\.1"),
         ("env.T=7", r"env\.T=7"),
         (
             "env.no_swarm_mode=all",
@@ -297,3 +297,32 @@ def test_rldc_eval_anchor_acts_as_the_heuristic_at_a_huge_margin(make_cfg, tmp_p
                        capture_output=True, text=True, cwd=REPO)  # fmt: skip
     assert r.returncode == 2
     assert r.stderr.strip() == "rldc-eval: anchor='-1': must be a finite number >= 0 (0: off)"
+
+
+def test_a_run_saved_with_flat_exploration_keys_evaluates_and_resumes(make_cfg, tmp_path):
+    """A run whose saved config holds the exploration settings flat (learner.epsilon, ...,
+    learner.anchor) is read with them in learner.explore: rldc-eval evaluates it and
+    train.resume continues it (its checkpoint's fingerprint is the flat config's)."""
+    from rldc.cli.train import _plain, compose_config, resume_config
+    from rldc.run.checkpoint import config_fingerprint
+    from rldc.run.config import complete
+    from rldc.run.experiment import RESUMABLE_KEYS
+
+    run = tmp_path / "run"
+    summary = train(validate(make_cfg("train.episodes=2", "learner.explore.epsilon=0.3")), run)
+    for name in ("config.json", "summary.json"):  # the settings as a flat-keyed run saved them
+        data = json.loads((run / name).read_text())
+        c = data if name == "config.json" else data["config"]
+        ex = c["learner"].pop("explore")
+        c["learner"].update(epsilon=ex["epsilon"], epsilon_start=ex["epsilon_start"],
+                            epsilon_decay=ex["decay"], guide=ex["guide"],
+                            anchor=ex["anchor"])  # fmt: skip
+        (run / name).write_text(json.dumps(data))
+    flat = json.loads((run / "config.json").read_text())
+    meta, _ = load_checkpoint(run / "checkpoint.pt")
+    assert meta["fingerprint"] == config_fingerprint(flat, ignore=RESUMABLE_KEYS)
+    assert evaluate_run(run)["eval_ee"] == pytest.approx(summary["eval_ee"], rel=1e-12)
+    over = [f"train.resume={run}", "train.episodes=3"]
+    c = validate(complete(resume_config(_plain(compose_config(over)), over, run)))
+    assert c["learner"]["explore"]["epsilon"] == 0.3 and "epsilon" not in c["learner"]
+    assert train(c, run)["train_episodes"] == 3

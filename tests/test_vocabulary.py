@@ -118,13 +118,14 @@ def test_both_faces_use_the_one_bounds_function() -> None:
 
 
 # ------------------------------------------------------------------------ one config path
-BAD = {  # one out-of-range value per setting of every learner kind
-    "sigma": 1.5, "epsilon": -0.1, "epsilon_start": 2.0, "epsilon_decay": 1.5, "guide": -0.1,
+BAD = {  # one out-of-range value per setting of every learner kind (a group's: group.key)
+    "sigma": 1.5, "explore.epsilon": -0.1, "explore.epsilon_start": 2.0, "explore.decay": 1.5,
+    "explore.guide": -0.1, "explore.anchor": -0.5,
     "beta": 0.0, "q_over": "central", "state": "global",
     "hidden": [0], "lr": 0.0, "batch_size": 0, "buffer_size": 8, "warmup": -1,
     "replay_ratio": 0.0, "target_tau": 0.0, "target_update_every": 0, "grad_clip": -1.0,
     "huber_delta": 0.0, "double": "yes", "dueling": 2, "reward_scale": float("nan"),
-    "storage": "disk", "view": -1, "reward_norm": "max", "checkpoint_replay": "no", "anchor": -0.5,
+    "storage": "disk", "view": -1, "reward_norm": "max", "checkpoint_replay": "no",
     "heads": "",
     "rounds": 0, "layouts": 0, "label_slots": 0, "decisions": ["er"], "horizon": 0, "mc": 1,
     "teacher": "oracle", "window": -1, "members": 0, "epochs": 0, "margins": [-1.0],
@@ -135,19 +136,35 @@ BAD = {  # one out-of-range value per setting of every learner kind
 }  # fmt: skip
 
 
+def _settings(cls: type) -> list[str]:
+    """Every setting of a learner's dataclass; a group's (a nested dataclass) as group.key."""
+    out = []
+    for f in dataclasses.fields(cls):
+        group = f.default_factory() if f.default_factory is not dataclasses.MISSING else None
+        if dataclasses.is_dataclass(group):
+            out += [f"{f.name}.{g.name}" for g in dataclasses.fields(group)]
+        else:
+            out.append(f.name)
+    return out
+
+
 def test_every_setting_has_a_bad_value_here() -> None:
-    settings = {f.name for cls in LEARNERS.values() for f in dataclasses.fields(cls)}
+    settings = {key for cls in LEARNERS.values() for key in _settings(cls)}
     assert settings - {"kind"} == set(BAD)
 
 
 @pytest.mark.parametrize(
     ("kind", "key"),
-    [(k, f.name) for k, cls in LEARNERS.items() for f in dataclasses.fields(cls) if f.name in BAD],
+    [(k, key) for k, cls in LEARNERS.items() for key in _settings(cls) if key in BAD],
 )
 def test_a_bad_setting_fails_once_in_one_line_naming_the_key(kind: str, key: str) -> None:
     """The run config's error is the settings dataclass' own (one check), prefixed learner."""
     settings = {"kind": kind, "batch_size": 16} if kind == "dqn" else {"kind": kind}
-    settings[key] = BAD[key]
+    group, _, leaf = key.rpartition(".")
+    if group:
+        settings[group] = {leaf: BAD[key]}
+    else:
+        settings[key] = BAD[key]
     with pytest.raises(ValueError) as own:
         learner_config(settings)
     msg = str(own.value)
@@ -169,10 +186,10 @@ def validate_config(learner: dict) -> dict:
 def test_cli_overrides_reach_the_learner(make_cfg) -> None:
     from rldc.run.experiment import make_learner_factory
 
-    c = validate(make_cfg("learner=dqn", "learner.guide=1.0", "learner.hidden=[16]"))
-    assert c["learner"]["guide"] == 1.0
+    c = validate(make_cfg("learner=dqn", "learner.explore.guide=1.0", "learner.hidden=[16]"))
+    assert c["learner"]["explore"]["guide"] == 1.0
     cfg = learner_config(c["learner"])
-    assert isinstance(cfg, DQNConfig) and cfg.hidden == [16] and cfg.epsilon_start == 1.0
+    assert isinstance(cfg, DQNConfig) and cfg.hidden == [16] and cfg.explore.epsilon_start == 1.0
     sim = Simulator(Scenario(M=2, N=4, K=20, W=900.0), seed=0)
     fac = make_learner_factory(c, np.random.default_rng(0), "cpu")
     lr = fac(D.decisions_of(sim)["ft"], sim)

@@ -19,8 +19,9 @@ threads: 1
 progress: "off"
 
 learner:
-  guide: 1.0
-  epsilon_start: 0.3
+  explore:
+    guide: 1.0
+    epsilon_start: 0.3
   sigma: 0.5
   dueling: true
   checkpoint_replay: false

@@ -4,6 +4,7 @@
 # targets, epsilon-greedy over the valid actions.
 defaults:
   - qmix_schema
-epsilon_start: 1.0
-epsilon: 0.05
-epsilon_decay: 0.5  # fraction of the rollouts
+explore:
+  epsilon_start: 1.0
+  epsilon: 0.05
+  decay: 0.5  # fraction of the rollouts

@@ -3,5 +3,6 @@ defaults:
   - tabular_schema
 beta: 0.1
 sigma: 0.9
-epsilon: 0.1
+explore:
+  epsilon: 0.1
 q_over: independent

@@ -130,16 +130,20 @@ class Coordinator:
             if rule not in RULES[d]:
                 raise ValueError(f"guide.{d}={rule!r}: must be one of {sorted(RULES[d])}")
         if not (isinstance(anchor, int | float) and math.isfinite(anchor) and anchor >= 0.0):
-            raise ValueError(f"learner.anchor={anchor!r}: must be a finite number >= 0 (0: off)")
+            raise ValueError(
+                f"learner.explore.anchor={anchor!r}: must be a finite number >= 0 (0: off)"
+            )
         # Anchored acting (residual over the guide rule): keep the rule's action unless the
         # learned Q of the best valid action beats the rule's by more than ``anchor``.
         self.anchor = float(anchor)
         if self.anchor > 0.0:
             for d in self.learners:
                 if d not in self.guide:
-                    raise ValueError(f"learner.anchor needs a guide rule for decision {d!r}")
+                    raise ValueError(
+                        f"learner.explore.anchor needs a guide rule for decision {d!r}"
+                    )
                 if not callable(getattr(self.learners[d], "q_values", None)):
-                    raise ValueError(f"learner.anchor: the {d} learner has no q_values")
+                    raise ValueError(f"learner.explore.anchor: the {d} learner has no q_values")
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
         self._pending_f: dict[str, tuple] = {}  # follower transitions awaiting their next state
         self._cache: tuple[dict, dict] | None = None

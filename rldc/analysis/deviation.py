@@ -138,9 +138,9 @@ def deviation_study(
 
     All learners are frozen greedy. For each learned decision, ``agent`` alone continues
     Q-learning from its trained table with exploration ``epsilon`` (default: the run's
-    learner.epsilon) for ``episodes`` fresh training episodes (the training seeds after the run's
-    last episode, on the run's B = train.batch_envs environments), while every other agent and
-    decision stays frozen greedy. Its own mean reward per slot (inactive slots count 0) is
+    learner.explore.epsilon) for ``episodes`` fresh training episodes (the training seeds after
+    the run's last episode, on the run's B = train.batch_envs environments), while every other
+    agent and decision stays frozen greedy. Its own mean reward per slot (inactive slots count 0) is
     measured on the evaluation seeds before and after by the run's own evaluation
     (:func:`rldc.run.experiment.evaluate_episodes`: greedy, B = 1, the generators re-seeded per
     episode); the gap is the paired mean of after - before with a 95% t interval over evaluation
@@ -152,7 +152,7 @@ def deviation_study(
     run = load_run(run_dir, device="cpu")
     c, sim, coord, rngs = run.config, run.sim, run.coord, run.rngs
     todo = _decisions_to_study(c, coord, decisions)
-    eps = float(c["learner"]["epsilon"] if epsilon is None else epsilon)
+    eps = float(c["learner"]["explore"]["epsilon"] if epsilon is None else epsilon)
     trained = {d: copy.deepcopy(lr.state_dict()) for d, lr in coord.learners.items()}
     wrappers = {d: DeviationLearner(lr) for d, lr in coord.learners.items()}
     coord.learners = wrappers  # the coordinator calls act/update on the wrappers

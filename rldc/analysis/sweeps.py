@@ -23,6 +23,7 @@ from typing import Any
 
 from rldc.model.decisions import DECISIONS
 from rldc.run.callbacks import TIMING
+from rldc.run.config import upgrade
 from rldc.run.experiment import SUMMARY, flatten
 from rldc.run.stats import Estimate, mean_ci, paired
 
@@ -85,7 +86,7 @@ def load_runs(sweep_dir: str | Path) -> list[Run]:
             cfg = json.loads((path.parent / "config.json").read_text())
         if not isinstance(cfg, Mapping) or "eval_ee_mean" not in summary:
             continue
-        runs.append(Run(path.parent, summary, flatten(cfg)))
+        runs.append(Run(path.parent, summary, flatten(upgrade(dict(cfg)))))
     return runs
 
 

@@ -1,7 +1,7 @@
 """``rldc-eval run=<run dir> [eval.episodes=N] [first=I] [env=<choice>] [env.<key>=<value> ...]``:
 greedy evaluation of a saved policy, on the run's scenario or another one, on the evaluation
 seeds or others. Arguments follow ``rldc-train``'s override grammar (Hydra's parser: quoting,
-typed values) and its key names (``eval.episodes``, ``learner.anchor``, ``env.<key>``,
+typed values) and its key names (``eval.episodes``, ``learner.explore.anchor``, ``env.<key>``,
 ``env=<choice>``); the short forms ``episodes=`` and ``anchor=`` are the same keys."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import fields
 
 from rldc.model.scenario import Scenario
 from rldc.run.checkpoint import CheckpointError
-from rldc.run.config import ConfigError, suggest_key
+from rldc.run.config import MOVED, ConfigError, suggest_key, unknown_key_message
 from rldc.run.stats import interval_text
 
 DESCRIPTION = """Greedy evaluation (epsilon = 0, no learning) of the policy saved in a run
@@ -28,11 +28,11 @@ EPILOG = """examples:
   rldc-eval run=runs/default/default eval.episodes=20 first=100  # 20 other seeds
   rldc-eval run=runs/default/default env.K=1000 env.v=30         # the same policy, another scenario
   rldc-eval run=runs/default/default env=tiny                    # ... a scenario of conf/env/
-  rldc-eval run=runs/default/default learner.anchor=0.3          # anchored acting over greedy
+  rldc-eval run=runs/default/default anchor=0.3                  # anchored acting over greedy
 """
 
 # rldc-train's key -> rldc-eval's short form (both accepted).
-ALIASES = {"eval.episodes": "episodes", "learner.anchor": "anchor", "eval.first": "first"}
+ALIASES = {"eval.episodes": "episodes", "learner.explore.anchor": "anchor", "eval.first": "first"}
 KEYS = ("run", "episodes", "first", "anchor")
 
 
@@ -49,9 +49,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar="key=value",
         help="run=<run dir> (required); eval.episodes=N or episodes=N (>= 1, default: the "
         "run's eval.episodes); first=I (>= 0, default 0: the first evaluation episode); "
-        "learner.anchor=M or anchor=M (>= 0: act anchored on the greedy heuristic with margin M; "
-        "default: the run's); env=<choice> (a scenario of conf/env/); env.<key>=<value> (any "
-        "scenario parameter but T and no_swarm)",
+        "learner.explore.anchor=M or anchor=M (>= 0: act anchored on the greedy heuristic with "
+        "margin M; default: the run's); env=<choice> (a scenario of conf/env/); "
+        "env.<key>=<value> (any scenario parameter but T and no_swarm)",
     )
     return p
 
@@ -136,10 +136,12 @@ def parse_args(args: list[str]) -> tuple[dict[str, str], list[tuple[str, str]], 
             pairs.append((key[4:], value))
         elif ALIASES.get(key, key) in KEYS:
             opts[ALIASES.get(key, key)] = value
+        elif MOVED.get(key) in ALIASES:  # learner.anchor: now learner.explore.anchor
+            raise ConfigError(unknown_key_message(key))
         else:
             raise ConfigError(
                 f"unknown argument {key!r}: use run=, eval.episodes= (episodes=), first=, "
-                "learner.anchor= (anchor=), env=<choice> or env.<key>="
+                "learner.explore.anchor= (anchor=), env=<choice> or env.<key>="
             )
     return opts, pairs, choice
 

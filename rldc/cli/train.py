@@ -167,10 +167,12 @@ def saved_config(run: Path) -> dict[str, Any]:
 
     if not run.is_dir():
         raise RunError(f"cannot resume {run}: no such directory")
+    from rldc.run.config import upgrade
+
     if (run / CONFIG).exists():
-        return json.loads((run / CONFIG).read_text())
+        return upgrade(json.loads((run / CONFIG).read_text()))
     if (run / SUMMARY).exists():
-        return json.loads((run / SUMMARY).read_text())["config"]
+        return upgrade(json.loads((run / SUMMARY).read_text())["config"])
     raise RunError(f"cannot resume {run}: it is not an rldc run (no {CONFIG})")
 
 
@@ -310,9 +312,8 @@ def _shown(path: Path) -> str:
 def _sweep_job(cfg: DictConfig, out: Path, task_overrides: list[str]) -> float | None:
     """One sweep job: skipped when finished, resumed when a checkpoint is there, else fresh; a
     failure is logged and written to ``failed.txt`` without stopping the other jobs."""
-    from rldc.run import checkpoint as ckpt
     from rldc.run.config import complete, validate
-    from rldc.run.experiment import CHECKPOINT, RESUMABLE_KEYS, SUMMARY, train
+    from rldc.run.experiment import CHECKPOINT, SUMMARY, run_meta, train
 
     (out / FAILED).unlink(missing_ok=True)
     try:
@@ -320,10 +321,10 @@ def _sweep_job(cfg: DictConfig, out: Path, task_overrides: list[str]) -> float |
         explicit = _explicit_keys(task_overrides) or []
         if c["learner"]["kind"] == "dqn" and "learner.checkpoint_replay" not in explicit:
             c["learner"]["checkpoint_replay"] = False  # lean checkpoints by default in sweeps
-        fp = ckpt.config_fingerprint(c, ignore=RESUMABLE_KEYS)
+        fp = run_meta(c)["fingerprint"]
         if not c["train"]["overwrite"] and (out / SUMMARY).exists():
             done = json.loads((out / SUMMARY).read_text())
-            same = ckpt.config_fingerprint(done["config"], ignore=RESUMABLE_KEYS) == fp
+            same = run_meta(done["config"])["fingerprint"] == fp
             if same and done["train_episodes"] >= c["train"]["episodes"]:
                 log.info("%s: finished earlier, skipped", _shown(out))
                 return done["eval_ee_mean"]

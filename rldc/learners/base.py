@@ -27,14 +27,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["LearnerConfig", "Policy", "RunContext", "SeedOf", "Trainer", "TrainerError"]
+__all__ = [
+    "ExploreConfig", "LearnerConfig", "Policy", "RunContext", "SeedOf", "Trainer", "TrainerError",
+]  # fmt: skip
 
 
 class Policy(Protocol):
@@ -172,21 +174,80 @@ def _bool(key: str, v: Any) -> None:
 
 
 @dataclass
+class ExploreConfig:
+    """How a learner explores while it trains and how it acts (``learner.explore``).
+
+    Epsilon-greedy exploration falls linearly from ``epsilon_start`` to ``epsilon`` over the
+    first ``decay`` fraction of the training budget; heuristic-guided exploration takes the
+    greedy rule's action with probability ``guide``, decaying linearly to 0 over the same span;
+    anchored acting keeps the rule's action unless a learned Q beats it by more than ``anchor``
+    (training and evaluation alike). The slot learners read all of it (:meth:`epsilon_at`,
+    :meth:`guide_at` per slot), qmix the epsilon schedule over its rollouts; the other loop
+    learners need the guide and the anchor at 0."""
+
+    epsilon: float = 0.1  # final / constant exploration rate
+    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
+    decay: float = 0.0  # ... over this fraction of the training budget (0: constant)
+    guide: float = 0.0  # P(greedy rule's action) while training, decaying to 0 over ``decay``
+    anchor: float = 0.0  # residual acting: keep the rule's action unless a Q beats it by > this
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad setting, its value and the allowed range."""
+        for key in ("epsilon", "epsilon_start"):
+            _real(key, getattr(self, key), lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+        _real("guide", self.guide, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
+        _real("anchor", self.anchor, lambda v: v >= 0.0,
+              ">= 0 (a margin in the learner's Q units; 0: off)")  # fmt: skip
+        _real("decay", self.decay, lambda v: 0.0 <= v <= 1.0,
+              "a fraction of the budget in [0, 1]")  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ExploreConfig:
+        """The settings of a ``learner.explore`` mapping (missing keys take the defaults);
+        ValueError on an unknown key or a value out of range."""
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not a setting of learner.explore ({known})")
+        return cls(**d)
+
+    def epsilon_at(self, slot: int, total_slots: int) -> float:
+        """The exploration rate at ``slot`` of ``total_slots`` (counted per environment)."""
+        span = self.decay * total_slots
+        if span <= 0:
+            return float(self.epsilon)
+        frac = min(1.0, slot / span)
+        return float(self.epsilon_start + frac * (self.epsilon - self.epsilon_start))
+
+    def guide_at(self, slot: int, total_slots: int) -> float:
+        """The guide probability at ``slot`` of ``total_slots`` (0 when there is no decay)."""
+        g = float(self.guide)
+        span = self.decay * total_slots
+        if g <= 0.0 or span <= 0:
+            return 0.0
+        return g * max(0.0, 1.0 - slot / span)
+
+
+@dataclass
 class LearnerConfig:
-    """Settings shared by every learner kind (the exploration schedule is the training loop's)."""
+    """Settings shared by every learner kind: the discount and the exploration group."""
 
     kind: str = ""
     sigma: float = 0.9  # discount factor (eq. 23)
-    epsilon: float = 0.1  # final / constant exploration rate
-    epsilon_start: float = 0.1  # linear decay from epsilon_start to epsilon ...
-    epsilon_decay: float = 0.0  # ... over this fraction of the training slots (0: constant)
-    guide: float = 0.0  # heuristic-guided exploration: P(greedy rule's action), decaying to 0
-    anchor: float = 0.0  # residual acting: keep the rule's action unless a Q beats it by > this
+    explore: ExploreConfig = field(default_factory=ExploreConfig)  # learner.explore
 
     def __post_init__(self) -> None:
         for f in fields(self):  # list settings given as tuples ((256, 256)) read as lists
             if isinstance(getattr(self, f.name), tuple):
                 setattr(self, f.name, list(getattr(self, f.name)))
+        if isinstance(self.explore, Mapping):  # a run config's plain mapping
+            try:
+                self.explore = ExploreConfig.from_dict(self.explore)
+            except ValueError as err:
+                raise ValueError(f"explore.{err}") from None
         self.validate()
 
     def validate(self) -> None:
@@ -195,13 +256,12 @@ class LearnerConfig:
         if own and self.kind != own:
             _bad("kind", self.kind, f"{own!r} for {type(self).__name__}")
         _real("sigma", self.sigma, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
-        for key in ("epsilon", "epsilon_start"):
-            _real(key, getattr(self, key), lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
-        _real("guide", self.guide, lambda v: 0.0 <= v <= 1.0, "a probability in [0, 1]")
-        _real("anchor", self.anchor, lambda v: v >= 0.0,
-              ">= 0 (a margin in the learner's Q units; 0: off)")  # fmt: skip
-        _real("epsilon_decay", self.epsilon_decay, lambda v: 0.0 <= v <= 1.0,
-              "a fraction of the budget in [0, 1]")  # fmt: skip
+        if not isinstance(self.explore, ExploreConfig):
+            _bad("explore", self.explore, "a mapping of the exploration settings")
+        try:
+            self.explore.validate()
+        except ValueError as err:
+            raise ValueError(f"explore.{err}") from None
 
     def check_run(self, c: dict[str, Any]) -> None:
         """Checks of these settings against the rest of the run config ``c`` (validated but for

@@ -123,7 +123,8 @@ def heads_file(path: str | Path) -> Path:
 class DistilledConfig(LearnerConfig):
     """Distilled RLDC (docs/expert.md): heads of a learned advantage over greedy, fitted by a
     ``learner=expert`` run and played here (:mod:`rldc.learners.distilled`).
-    ``anchor`` is the acting margin (bit/J over the planner's horizon; 0: the heads' argmax)."""
+    ``explore.anchor`` is the acting margin (bit/J over the planner's horizon; 0: the heads'
+    argmax)."""
 
     kind: str = "distilled"
     heads: str = ""  # a heads.pt, or the run directory of a learner=expert run

@@ -5,8 +5,9 @@ every valid action of an agent with its paired gain over greedy's action (bit/J 
 planner's horizon), and one :class:`AdvantageHead` per decision, shared by that decision's agents,
 regresses those gains on the agent's DQN features (:mod:`rldc.envs.features`) and, optionally,
 the rule block (:func:`rldc.algos.advantage.rule_block`: what the gains are relative to).
-Acting needs no rollouts: an agent takes its head's argmax, or with ``learner.anchor`` = m > 0
-keeps greedy's action unless the best action's predicted gain beats greedy's by more than m.
+Acting needs no rollouts: an agent takes its head's argmax, or with ``learner.explore.anchor``
+= m > 0 keeps greedy's action unless the best action's predicted gain beats greedy's by more
+than m.
 
 ``learner=distilled learner.heads=<heads.pt or an expert run>`` (:class:`DistilledFactory`) plays
 such heads; the decisions without a head follow their rules (``algo=distilled``: greedy's). The

@@ -2,10 +2,11 @@
 
 Per (group, decision) one Q-network, a ``MultiAgentMLP`` shared by the group's agents, acting by
 its masked argmax (``QValueModule``) with epsilon-greedy exploration over the valid actions
-(``EGreedyModule``; ``epsilon_start`` -> ``epsilon`` over the first ``epsilon_decay`` of the
-rollouts). Every agent's decision is one "agent" of the mixer: A = 3 M + 3 N local values, mixed
-into the team's Q by ``learner.mixer=qmix`` (``QMixer``: monotonic, its weights made by
-hypernetworks of the face's global state) or ``vdn`` (``VDNMixer``: their sum). ``QMixerLoss``
+(``EGreedyModule``; ``explore.epsilon_start`` -> ``explore.epsilon`` over the first
+``explore.decay`` of the rollouts). Every agent's decision is one "agent" of the mixer:
+A = 3 M + 3 N local values, mixed into the team's Q by ``learner.mixer=qmix`` (``QMixer``:
+monotonic, its weights made by hypernetworks of the face's global state) or ``vdn``
+(``VDNMixer``: their sum). ``QMixerLoss``
 (TD(0) on the team reward, E^effi times ``reward_scale``, discount ``sigma``; the next slot's
 local values are the targets' masked maxima) and ``SoftUpdate`` (``target_tau``) train both.
 
@@ -138,7 +139,8 @@ def build_qmix(env: Any, cfg: QMIXConfig) -> tuple[Any, list, dict, Any, Any, An
                          out_keys=[(g, d, "action"), (g, d, "action_value"),
                                    (g, d, "chosen_action_value")]),
         ]  # fmt: skip
-        explore.append(EGreedyModule(spec, eps_init=cfg.epsilon_start, eps_end=cfg.epsilon,
+        explore.append(EGreedyModule(spec, eps_init=cfg.explore.epsilon_start,
+                                     eps_end=cfg.explore.epsilon,
                                      action_key=(g, d, "action"),
                                      action_mask_key=(g, d, "action_mask")))  # fmt: skip
     policy = TensorDictSequential(*acting, *explore)
@@ -253,11 +255,12 @@ class QMIXTrainer(FaceTrainer):
         self.make_collector(self.learner.policy)
 
     def epsilon(self, unit: int) -> float:
-        """Linear from epsilon_start to epsilon over the first epsilon_decay of the rollouts."""
-        cfg = self.cfg
-        span = cfg.epsilon_decay * self.units
+        """Linear from explore.epsilon_start to explore.epsilon over the first explore.decay of
+        the rollouts."""
+        ex = self.cfg.explore
+        span = ex.decay * self.units
         frac = 1.0 if span <= 0 else min(1.0, unit / span)
-        return float(cfg.epsilon_start + frac * (cfg.epsilon - cfg.epsilon_start))
+        return float(ex.epsilon_start + frac * (ex.epsilon - ex.epsilon_start))
 
     def step(self, ctx: Any) -> dict[str, float]:
         self.learner.set_epsilon(self.epsilon(self.done))

@@ -73,8 +73,9 @@ def require_state(env: Any, key: str, value: str, instead: str) -> None:
 def check_acting(cfg: Any) -> None:
     """The face learners act on their heads alone: a guide or an anchor would be ignored."""
     for key in ("guide", "anchor"):
-        if getattr(cfg, key) != 0:
-            _bad(key, getattr(cfg, key), f"0 with learner={cfg.kind} (it acts on its heads alone)")
+        if getattr(cfg.explore, key) != 0:
+            _bad(f"explore.{key}", getattr(cfg.explore, key),
+                 f"0 with learner={cfg.kind} (it acts on its heads alone)")  # fmt: skip
 
 
 def check_hidden(key: str, h: Any) -> None:

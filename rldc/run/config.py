@@ -287,10 +287,55 @@ def suggest_key(key: str, kind: str = "tabular") -> str | None:
     return match[0] if match else None
 
 
+#: Settings that moved into a group: the flat key -> its key now. Given as a setting the flat
+#: key is refused naming the new one; a saved run that holds it is read by :func:`upgrade`.
+MOVED = {
+    "learner.epsilon": "learner.explore.epsilon",
+    "learner.epsilon_start": "learner.explore.epsilon_start",
+    "learner.epsilon_decay": "learner.explore.decay",
+    "learner.guide": "learner.explore.guide",
+    "learner.anchor": "learner.explore.anchor",
+}
+
+
 def unknown_key_message(key: str, kind: str = "tabular") -> str:
-    """``unknown config key env.k (did you mean env.K?)``."""
+    """``unknown config key env.k (did you mean env.K?)``; a moved key: ``learner.epsilon is now
+    learner.explore.epsilon``."""
+    if key in MOVED:
+        return f"{key} is now {MOVED[key]}"
     hint = suggest_key(key, kind)
     return f"unknown config key {key}" + (f" (did you mean {hint}?)" if hint else "")
+
+
+def upgrade(c: dict[str, Any]) -> dict[str, Any]:
+    """A saved run's plain config with the settings of :data:`MOVED` in their groups (a copy; a
+    config without them is returned as it is)."""
+    lr = c.get("learner")
+    old = [k for k in MOVED if isinstance(lr, dict) and k.split(".", 1)[1] in lr]
+    if not old:
+        return c
+    lr = dict(lr)
+    for key in old:
+        group, leaf = MOVED[key].split(".")[1:]
+        lr[group] = {**lr.get(group, {}), leaf: lr.pop(key.split(".", 1)[1])}
+    return {**c, "learner": lr}
+
+
+def flat_layout(c: dict[str, Any]) -> dict[str, Any]:
+    """:func:`upgrade` undone: the settings of :data:`MOVED` under their flat keys (the layout
+    run fingerprints are taken in, so that runs saved with the flat keys still resume)."""
+    lr = c.get("learner")
+    if not isinstance(lr, dict) or not isinstance(lr.get("explore"), dict):
+        return c
+    lr, ex = dict(lr), dict(lr["explore"])
+    for key, now in MOVED.items():
+        if now.rsplit(".", 1)[1] in ex:
+            lr[key.split(".", 1)[1]] = ex.pop(now.rsplit(".", 1)[1])
+    if ex:  # settings of the group that never were flat stay in it
+        lr["explore"] = ex
+    else:
+        del lr["explore"]
+    return {**c, "learner": lr}
 
 
 def complete(cfg: Any) -> dict[str, Any]:

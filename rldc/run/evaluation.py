@@ -18,7 +18,7 @@ import numpy as np
 from rldc.algos.coordinator import Coordinator
 from rldc.run import checkpoint as ckpt
 from rldc.run import seeds
-from rldc.run.config import ConfigError, scenario_from_cfg, validate
+from rldc.run.config import ConfigError, scenario_from_cfg, upgrade, validate
 from rldc.run.loop import build, make_trainer, run_episode
 from rldc.run.rundir import CHECKPOINT, CONFIG, SUMMARY, resolve_device, run_meta
 from rldc.run.stats import ci95
@@ -105,10 +105,10 @@ def run_config(run_dir: str | Path) -> dict[str, Any]:
 
     run = Path(run_dir)
     if (run / CONFIG).exists():
-        return validate(json.loads((run / CONFIG).read_text()))
+        return validate(upgrade(json.loads((run / CONFIG).read_text())))
     if (run / SUMMARY).exists():
         data = json.loads((run / SUMMARY).read_text())
-        return validate(data.get("config", data))
+        return validate(upgrade(data.get("config", data)))
     raise ckpt.CheckpointError(f"{run} holds no config.json or summary.json")
 
 
@@ -142,9 +142,9 @@ def load_run(
     ``env`` overrides scenario parameters (not ``T`` or ``no_swarm``, fixed by the trained run),
     ``algo`` replaces decisions by fixed rules (e.g. ``{"ft": "greedy"}``: the other learners keep
     their trained state); ``device`` defaults to the run's; ``anchor`` replaces the acting margin
-    ``learner.anchor`` (residual acting over the guide rule, 0: off). Raises CheckpointError (no
-    checkpoint, no config, or a policy that cannot act on the overridden scenario) or
-    ConfigError."""
+    ``learner.explore.anchor`` (residual acting over the guide rule, 0: off). Raises
+    CheckpointError (no checkpoint, no config, or a policy that cannot act on the overridden
+    scenario) or ConfigError."""
     run = Path(run_dir)
     if not (run / CHECKPOINT).exists():
         raise ckpt.CheckpointError(f"no checkpoint in {run} (expected {run / CHECKPOINT})")
@@ -157,7 +157,9 @@ def load_run(
             raise ConfigError(unknown_key_message(f"env.{key}"))
         if key in ("T", "no_swarm"):
             raise ConfigError(f"env.{key}: fixed by the trained run, cannot be changed here")
-    lr = c["learner"] if anchor is None else {**c["learner"], "anchor": anchor}
+    lr = c["learner"]
+    if anchor is not None:
+        lr = {**lr, "explore": {**lr["explore"], "anchor": anchor}}
     e = validate(dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}, learner=lr))
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
     dev = resolve_device(c["device"] if device is None else device)
@@ -189,9 +191,10 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Greedy evaluation of a saved run's policy on evaluation episodes first .. first+episodes-1
     (default: the run's own ``eval.episodes``, from 0), optionally on another scenario (``env``
-    overrides, e.g. ``{"K": 1000, "v": 30.0}``) or acting with another ``learner.anchor``
-    margin (``anchor``; residual acting over the guide rule). Writes ``<run>/eval_<what>.json`` (see
-    :func:`eval_name`) and returns the result, with its ``path``."""
+    overrides, e.g. ``{"K": 1000, "v": 30.0}``) or acting with another
+    ``learner.explore.anchor`` margin (``anchor``; residual acting over the guide rule). Writes
+    ``<run>/eval_<what>.json`` (see :func:`eval_name`) and returns the result, with its
+    ``path``."""
     run = Path(run_dir)
     if not (run / CHECKPOINT).exists():
         raise ckpt.CheckpointError(f"no checkpoint in {run} (expected {run / CHECKPOINT})")

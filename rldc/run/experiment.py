@@ -37,8 +37,6 @@ from rldc.run.evaluation import (
 from rldc.run.loop import (
     EpisodeTrainer,
     build,
-    epsilon_at,
-    guide_at,
     learner_stats,
     make_learner_factory,
     make_trainer,
@@ -74,8 +72,8 @@ from rldc.sim.simulator import Simulator
 __all__ = [
     "CHECKPOINT", "CONFIG", "RESUMABLE_KEYS", "RUN_FILES", "SUMMARY", "EpisodeTrainer",
     "Interrupted", "LoadedRun", "RunError", "build", "check_resume", "check_writable",
-    "clear_run", "config_diff", "epsilon_at", "eval_command", "eval_name", "evaluate",
-    "evaluate_episodes", "evaluate_run", "evaluator", "flatten", "git_revision", "guide_at",
+    "clear_run", "config_diff", "eval_command", "eval_name", "evaluate",
+    "evaluate_episodes", "evaluate_run", "evaluator", "flatten", "git_revision",
     "is_run", "learner_stats", "load_run", "make_learner_factory", "make_trainer",
     "os_error_line", "resolve_device", "resume_command", "run_config", "run_episode", "run_meta",
     "train",
@@ -85,7 +83,10 @@ __all__ = [
 def _flat_hparams(c: dict[str, Any]) -> dict[str, Any]:
     keep = {"seed": c["seed"], "algo": c["algo"]["name"], "learner": c["learner"]["kind"]}
     for group in ("env", "algo", "learner", "train", "rewards"):
-        for k, v in c[group].items():
+        items = dict(c[group])
+        if group == "learner":  # the exploration settings, one hparam each
+            items.update(flatten(items.pop("explore", {}), "explore."))
+        for k, v in items.items():
             keep[f"{group}.{k}"] = v if isinstance(v, int | float | str | bool) else str(v)
     return keep
 

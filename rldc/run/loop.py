@@ -46,7 +46,7 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
     rewards = {d: c["rewards"][d] for d in DECISIONS}
     coord = Coordinator(
         sim, sources, factory, rng=rngs["rules"], rewards=rewards, state_fn=factory.state_fn,
-        anchor=float(c["learner"].get("anchor", 0.0)),
+        anchor=float(learner_config(c["learner"]).explore.anchor),
     )  # fmt: skip
     pl = c["algo"].get("plan") or {}
     if pl.get("decisions"):  # algo=rollout: the rules' joint action improved by rollouts
@@ -56,26 +56,6 @@ def build(c: dict[str, Any], device: str = "cpu") -> tuple[Simulator, Coordinato
             positions=pl.get("positions", "exact"),
         )  # fmt: skip
     return sim, coord, rngs
-
-
-def epsilon_at(lr: dict[str, Any], slot: int, total_slots: int) -> float:
-    """Linear schedule from epsilon_start to epsilon over the first ``epsilon_decay`` fraction of
-    the training budget (``slot`` of ``total_slots``, counted per environment), then constant."""
-    span = lr["epsilon_decay"] * total_slots
-    if span <= 0:
-        return float(lr["epsilon"])
-    frac = min(1.0, slot / span)
-    return float(lr["epsilon_start"] + frac * (lr["epsilon"] - lr["epsilon_start"]))
-
-
-def guide_at(lr: dict[str, Any], slot: int, total_slots: int) -> float:
-    """Heuristic-guided exploration: ``learner.guide`` decaying linearly to 0 over the same
-    first ``epsilon_decay`` fraction of the budget as epsilon (0 when there is no decay)."""
-    g = float(lr.get("guide", 0.0))
-    span = lr["epsilon_decay"] * total_slots
-    if g <= 0.0 or span <= 0:
-        return 0.0
-    return g * max(0.0, 1.0 - slot / span)
 
 
 def run_episode(
@@ -166,6 +146,7 @@ class EpisodeTrainer:
 
         self.c = c
         self.tr, self.ev = c["train"], c["eval"]
+        self.explore = learner_config(c["learner"]).explore  # the per-slot schedules
         torch.set_num_threads(c["threads"])
         self.sim, self.coord, self.rngs = build(c, device)
         self.esim = Simulator(self.sim.sc, batch_size=1, seed=0)  # evaluation: single envs
@@ -258,14 +239,14 @@ class EpisodeTrainer:
 
     def episode(self, ctx: RunContext, episode: int) -> dict[str, Any]:
         """Play and learn one training episode (B environments); log its scalars."""
-        tr, lr, total = self.tr, self.c["learner"], self.total_slots
+        tr, ex, total = self.tr, self.explore, self.total_slots
         first = episode * tr["slots"]
 
         def epsilon(t: int) -> float:
-            return epsilon_at(lr, first + t, total)
+            return ex.epsilon_at(first + t, total)
 
         def guide(t: int) -> float:
-            return guide_at(lr, first + t, total)
+            return ex.guide_at(first + t, total)
 
         t0 = time.perf_counter()
         seed = seeds.train_seed(self.c["seed"], episode)

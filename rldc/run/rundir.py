@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from rldc.run import checkpoint as ckpt
-from rldc.run.config import ConfigError
+from rldc.run.config import ConfigError, flat_layout, upgrade
 
 CHECKPOINT = "checkpoint.pt"
 SUMMARY = "summary.json"
@@ -104,7 +104,7 @@ def check_resume(run_dir: str | Path, c: Mapping[str, Any]) -> tuple[dict, dict]
             import json
 
             saved = json.loads((run / CONFIG).read_text())
-        diff = config_diff(saved, c) if saved is not None else []
+        diff = config_diff(upgrade(saved), c) if saved is not None else []
         detail = "; ".join(diff) if diff else "the run's settings differ from these"
         raise RunError(f"cannot resume {run}: {detail}")
     return meta, payload
@@ -166,5 +166,6 @@ def resolve_device(name: str) -> str:
 
 
 def run_meta(c: dict[str, Any]) -> dict[str, Any]:
-    """Checkpoint metadata: the fingerprint of the settings a resumed run must share."""
-    return {"fingerprint": ckpt.config_fingerprint(c, ignore=RESUMABLE_KEYS)}
+    """Checkpoint metadata: the fingerprint of the settings a resumed run must share, taken in
+    the flat layout (:func:`rldc.run.config.flat_layout`) whichever layout ``c`` has."""
+    return {"fingerprint": ckpt.config_fingerprint(flat_layout(c), ignore=RESUMABLE_KEYS)}

@@ -44,9 +44,12 @@ template: |-
     env.<key>=V               a scenario parameter, named as in the paper (env.K=1000, env.v=30)
     algo.<d>=learn|RULE       learn decision d (er ap lt dc ft td) or follow a rule (greedy, ...)
     rewards.<d>=MODE          one decision's reward mode
-    learner.epsilon_decay=F   fraction of the training slots over which exploration decays
-    learner.guide=P           exploration takes the greedy heuristic's action with probability P
-    learner.anchor=M          act as greedy unless a learned Q beats it by more than M (0: off)
+    learner.explore.<key>=V   exploration, one group for every learner:
+      .epsilon=E              exploration rate (epsilon-greedy), reached after the decay
+      .epsilon_start=E        ... falling linearly from this one
+      .decay=F                fraction of the training slots over which epsilon and the guide decay
+      .guide=P                exploration takes the greedy heuristic's action with probability P
+      .anchor=M               act as greedy unless a learned Q beats it by more than M (0: off)
     device=auto               auto, cpu or cuda
     threads=1                 torch threads of a run (a sweep job keeps 1 per core)
     name=default              the runs/<name>/ folder
