@@ -443,3 +443,16 @@ def test_a_pooled_refit_of_one_run_replays_the_runs_own_fit(tmp_path: Path) -> N
     assert twice["rows"] == 2 * out["rows"] and twice["layouts"] == 2 * out["layouts"] == 8
     with pytest.raises(ValueError, match="no ft labels"):
         refit_pooled([tmp_path / "run"], decision="ft", **kw)
+
+
+def test_rldc_eval_of_an_expert_run_plays_the_runs_own_evaluation(tmp_path: Path) -> None:
+    """evaluate_run (rldc-eval run=) rebuilds the expert policy from the checkpoint and plays
+    the run's own test values on the same episodes."""
+    from rldc.run.evaluation import evaluate_run
+    from rldc.run.experiment import train
+
+    c = json.loads(json.dumps(EXPERT))
+    c["learner"].update(rounds=1, margins=[20.0])
+    run = train(c, tmp_path / "run")
+    out = evaluate_run(tmp_path / "run")
+    assert out["eval_ee"] == run["eval_ee"] and out["checkpoint_episode"] is None

@@ -121,7 +121,7 @@ class LoadedRun:
     sim: Simulator  # the training simulator (B = train.batch_envs) of the (overridden) scenario
     coord: Coordinator  # the policy, with the checkpoint's learners loaded
     rngs: dict[str, np.random.Generator]  # the policy's generators as built (evaluation re-seeds)
-    state: dict[str, Any]  # the checkpoint's training state (episode, global_step, ...)
+    state: dict[str, Any]  # the checkpoint's training state (episode, global_step, ...; or {})
 
     def evaluator(self) -> tuple[Simulator, Coordinator]:
         """:func:`evaluator` of this run: its B = 1 simulator and policy."""
@@ -178,7 +178,8 @@ def load_run(
         raise ckpt.CheckpointError(
             f"the policy in {run} cannot act with {what}: {first_line}"
         ) from None
-    return LoadedRun(run, c, sim, coord, rngs, payload["state"])
+    # a trainer without an episode counter (learner=expert: rounds of units) has no "state"
+    return LoadedRun(run, c, sim, coord, rngs, payload.get("state", {}))
 
 
 def evaluate_run(
@@ -217,7 +218,7 @@ def evaluate_run(
         "eval_first": first,
         "env_overrides": env,
         "anchor": loaded.coord.anchor,  # the margin the policy acted with
-        "checkpoint_episode": loaded.state["episode"],
+        "checkpoint_episode": loaded.state.get("episode"),  # None: a run without episodes
         "path": str(path),
     }
     write_json_atomic(path, result)
