@@ -67,7 +67,9 @@ class ExpertConfig(LearnerConfig):
     ``label_slots`` slots each are labelled with ``mc`` futures of ``horizon`` slots."""
 
     kind: str = "expert"
-    rounds: int = 3  # collect-fit-evaluate cycles
+    # collect-fit-evaluate cycles; a second round (twice the labels, the learned policy as the
+    # planner's base) measured no gain at the paper scale (docs/expert.md), hence one
+    rounds: int = 1
     layouts: int = 4000  # collection episodes per round (one device layout each)
     label_slots: int = 8  # labelled slots per collection episode
     # learned decisions; DC and FT heads lose to greedy's rules on new layouts at this budget
