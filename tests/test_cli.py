@@ -128,7 +128,12 @@ def test_sigterm_checkpoints_and_prints_the_resume_command(tmp_path: Path) -> No
     p = subprocess.Popen([sys.executable, "-m", "rldc.cli.train", *args], cwd=tmp_path, env=_env(),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.time() + 120
-    while not (run / "metrics.csv").exists() and time.time() < deadline and p.poll() is None:
+
+    def logged() -> bool:  # a row past the header: the loop (and its signal handler) runs
+        f = run / "metrics.csv"
+        return f.exists() and len(f.read_text().splitlines()) > 1
+
+    while not logged() and time.time() < deadline and p.poll() is None:
         time.sleep(0.2)
     time.sleep(0.5)
     p.send_signal(signal.SIGTERM)
