@@ -26,7 +26,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rldc.learners.dqn import DQNConfig, DQNHead  # noqa: E402
+from rldc.learners.deep import DQNConfig  # noqa: E402
+from rldc.learners.dqn import DQNHead  # noqa: E402
 from tests.oracles.dqn_reference import torchrl_batch, torchrl_reference_loss  # noqa: E402
 
 

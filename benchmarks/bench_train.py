@@ -51,7 +51,8 @@ def _case(kind: str, scale: str, args: argparse.Namespace) -> dict:
 
     from rldc.algos.coordinator import Coordinator
     from rldc.algos.rules import random_valid
-    from rldc.learners.config import DQNConfig, TabularConfig
+    from rldc.learners.deep import DQNConfig
+    from rldc.learners.tabular import TabularConfig
     from rldc.model.decisions import DECISIONS
     from rldc.model.scenario import Scenario
     from rldc.run.experiment import make_learner_factory

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from rldc.algos.coordinator import GUIDE_RULES, Coordinator, anchored_choice
-from rldc.learners.config import DQNConfig, TabularConfig
+from rldc.learners.deep import DQNConfig
+from rldc.learners.tabular import TabularConfig
 from rldc.model.decisions import DECISIONS
 from rldc.model.scenario import Scenario
 from rldc.run.experiment import make_learner_factory, run_episode

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rldc.learners.config import DistilledConfig
+from rldc.learners.distilled import DistilledConfig
 from rldc.run.config import ConfigError, validate
 from rldc.run.experiment import evaluate_run, train
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from rldc.learners.dqn import DQNConfig, DQNHead
+from rldc.learners.deep import DQNConfig
+from rldc.learners.dqn import DQNHead
 from tests.oracles.dqn_reference import torchrl_reference_loss
 
 BACKENDS = [

@@ -1,5 +1,5 @@
 """One decision vocabulary (rldc.model.decisions), one config path (rldc.learners.config), the
-seed streams (rldc.run.seeds) and the arrows between the layers they sit in."""
+seed streams (rldc.run.seeds), the arrows between the layers they sit in and no import circle."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from rldc.envs import spaces
-from rldc.learners.config import LEARNERS, DQNConfig, TabularConfig, learner_config
+from rldc.learners.config import LEARNERS, OWN_FILE, learner_config
+from rldc.learners.deep import DQNConfig
+from rldc.learners.tabular import TabularConfig
 from rldc.model import decisions as D
 from rldc.model import rewards as R
 from rldc.model.scenario import Scenario
@@ -286,3 +288,59 @@ def test_every_arrow_runs_down_the_layers() -> None:
                 if LAYERS.index(top[1]) > level:
                     bad.append(f"{path.relative_to(ROOT)} -> {m}")
     assert not bad, "arrows running up:\n" + "\n".join(bad)
+
+
+def _runtime_imports(tree: ast.AST) -> set[str]:
+    """Every module an AST imports at run time (lazy imports in functions included; the
+    ``if TYPE_CHECKING:`` blocks, never run, left out); ``from a import b`` also as ``a.b``."""
+    out: set[str] = set()
+    for node in ast.iter_child_nodes(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            body = node.orelse
+        else:
+            body = [node]
+        for n in body:
+            if isinstance(n, ast.ImportFrom) and n.module:
+                out |= {n.module} | {f"{n.module}.{a.name}" for a in n.names}
+            elif isinstance(n, ast.Import):
+                out |= {a.name for a in n.names}
+            if not isinstance(n, ast.Import | ast.ImportFrom):
+                out |= _runtime_imports(n)
+    return out
+
+
+def test_no_import_circle() -> None:
+    """The graph of rldc's modules, an edge for every run-time import (lazy ones included, and
+    the learner files the registry imports by name, :data:`OWN_FILE`), holds no circle: in
+    particular the registry (rldc.learners.config) and the learner files are untied."""
+    files = {}
+    for path in (ROOT / "rldc").rglob("*.py"):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    edges = {
+        m: {i for i in _runtime_imports(ast.parse(p.read_text())) if i in files
+            and not m.startswith(i + ".") and i != m}  # a package a module sits in: no edge
+        for m, p in files.items()
+    }  # fmt: skip
+    edges["rldc.learners.config"] |= {where.split(":")[0] for where in OWN_FILE.values()}
+    assert "rldc.learners.tabular" in edges["rldc.learners.config"]
+
+    def circle_through(start: str) -> list[str] | None:
+        """A path start -> ... -> start (depth first), or None."""
+        path, todo, seen = [start], [iter(sorted(edges[start]))], {start}
+        while todo:
+            nxt = next(todo[-1], None)
+            if nxt is None:
+                todo.pop()
+                path.pop()
+            elif nxt == start:
+                return [*path, start]
+            elif nxt not in seen:
+                seen.add(nxt)
+                path.append(nxt)
+                todo.append(iter(sorted(edges[nxt])))
+        return None
+
+    for m in sorted(edges):
+        circle = circle_through(m)
+        assert circle is None, "import circle: " + " -> ".join(circle)

@@ -29,7 +29,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -249,6 +249,18 @@ class LearnerConfig:
             except ValueError as err:
                 raise ValueError(f"explore.{err}") from None
         self.validate()
+
+    @classmethod
+    def from_settings(cls, settings: Mapping[str, Any]) -> Self:
+        """These settings from a mapping of them (a run config's ``learner``; missing keys take
+        the defaults). Raises ValueError on a key that is not a setting, or a value out of
+        range."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(settings) - known)
+        if unknown:
+            kind = next(f.default for f in fields(cls) if f.name == "kind")
+            raise ValueError(f"{unknown[0]}: not a setting of the {kind} learner ({sorted(known)})")
+        return cls(**settings)
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting, its value and the allowed range."""

@@ -1,6 +1,12 @@
-"""Deep RLDC: the ``Learner`` protocol of rldc.algos.coordinator over one DQN head per decision.
+"""Deep RLDC, the ``learner=dqn`` learner: the ``Learner`` protocol of rldc.algos.coordinator
+over one DQN head per decision.
 
-``DQNConfig.make(...)`` (:mod:`rldc.learners.config`) returns a :class:`DQNFactory`: calling it
+This file is the learner: its settings (:class:`DQNConfig`), the per-decision learner
+(:class:`DQNLearner`) and its factory. :mod:`rldc.learners.dqn` is a part of it, the head one
+decision's learner owns (networks, loss, replay, schedule); the head reads the settings it is
+handed and imports nothing of this file.
+
+``DQNConfig.make(...)`` returns a :class:`DQNFactory`: calling it
 with ``(decision, sim)`` builds a :class:`DQNLearner` for that decision, and its
 :meth:`DQNFactory.state_fn` turns an observation into the per-decision feature arrays of
 :mod:`rldc.envs.features` (the trainer hands it to the Coordinator in place of the paper's
@@ -17,35 +23,99 @@ reward this learner has seen (exact running moments, part of the state dict), so
 {-10, 0, 1}, bit/J rewards up to ~1e4 and cumulative task counts all train at unit scale with
 the same lr and Huber threshold. Changing ``rms`` rescales all stored rewards consistently, since
 the scale is applied when a batch is sampled. ``reward_norm: none`` disables it.
+
+torch (and with it the head) is imported where it is used: the registry
+(:mod:`rldc.learners.config`) and ``rldc-train --help`` read the settings only.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from rldc.envs.features import EncoderCache
-from rldc.learners.config import DQNConfig, SeedOf, learner_config
-from rldc.learners.dqn import DQNHead
+from rldc.learners.base import (
+    LearnerConfig,
+    SeedOf,
+    _bad,
+    _bool,
+    _int_at_least,
+    _is_int,
+    _one_of,
+    _real,
+)
 
-__all__ = ["DQNFactory", "DQNLearner"]
+if TYPE_CHECKING:
+    import torch
 
+__all__ = ["DQNConfig", "DQNFactory", "DQNLearner"]
+
+STORAGES = ("memory", "memmap")
+REWARD_NORMS = ("rms", "none")
 _FORMAT = 1
 Sim = Any  # the simulator the features are read from (rldc.envs faces hold one as ``sim``)
+
+
+@dataclass
+class DQNConfig(LearnerConfig):
+    """Deep RLDC: one double-DQN head per decision, shared by its agents (docs/deep.md)."""
+
+    kind: str = "dqn"
+    hidden: list[int] = field(default_factory=lambda: [256, 256])  # [] gives a linear Q-function
+    lr: float = 5e-4  # Adam learning rate
+    batch_size: int = 256  # transitions per gradient step (uniform, with replacement)
+    buffer_size: int = 100_000  # replay capacity per decision; the oldest are overwritten
+    warmup: int = 1_000  # transitions stored before the first gradient step
+    replay_ratio: float = 4.0  # gradient samples per stored transition, per head
+    target_tau: float = 0.01  # Polyak factor (1.0: hard copies)
+    target_update_every: int = 1  # gradient steps between target updates
+    grad_clip: float = 10.0  # max global gradient L2 norm (inf: no clipping)
+    huber_delta: float = 1.0  # Huber loss threshold
+    double: bool = True  # double DQN: next action from the online net, value from the target
+    dueling: bool = False  # value + advantage streams
+    reward_scale: float = 1.0  # rewards are multiplied by this (and 1/RMS) in the TD target
+    storage: str = "memory"  # replay on the head's device, or "memmap" (host files, torchrl)
+    view: int = 2  # egocentric map radius, in the decision's own cells (features.py)
+    reward_norm: str = "rms"  # per-decision running-RMS reward scaling, or "none"
+    checkpoint_replay: bool = True  # false: lean checkpoints (a resume restarts the replay empty)
+
+    def validate(self) -> None:
+        super().validate()
+        h = self.hidden
+        if not isinstance(h, list) or not all(_is_int(w) and w >= 1 for w in h):
+            _bad("hidden", h, "a list of integers >= 1")
+        _real("lr", self.lr, lambda v: v > 0, "> 0")
+        for key in ("batch_size", "buffer_size", "target_update_every", "view"):
+            _int_at_least(key, getattr(self, key), 1)
+        if self.buffer_size < self.batch_size:
+            _bad("buffer_size", self.buffer_size, f">= batch_size={self.batch_size}")
+        if not _is_int(self.warmup) or not 0 <= self.warmup <= self.buffer_size:
+            _bad("warmup", self.warmup, f"in [0, buffer_size={self.buffer_size}]")
+        _real("replay_ratio", self.replay_ratio, lambda v: v > 0,
+              "> 0 (gradient samples per stored transition)")  # fmt: skip
+        _real("target_tau", self.target_tau, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
+        _real("grad_clip", self.grad_clip, lambda v: v > 0, "> 0 (inf: no clipping)", inf=True)
+        _real("huber_delta", self.huber_delta, lambda v: v > 0, "> 0")
+        _real("reward_scale", self.reward_scale, lambda v: True, "a finite number")
+        for key in ("double", "dueling", "checkpoint_replay"):
+            _bool(key, getattr(self, key))
+        _one_of("storage", self.storage, STORAGES)
+        _one_of("reward_norm", self.reward_norm, REWARD_NORMS)
+
+    def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> DQNFactory:
+        return DQNFactory(self, seed_of, device)
 
 
 def _dqn_config(cfg: DQNConfig | Mapping[str, Any]) -> DQNConfig:
     """A DQNConfig, or one from a mapping of its settings (missing keys take the defaults)."""
     if isinstance(cfg, DQNConfig):
         return cfg
-    out = learner_config({"kind": "dqn", **dict(cfg)})
-    assert isinstance(out, DQNConfig)
-    return out
+    return DQNConfig.from_settings({"kind": "dqn", **dict(cfg)})
 
 
 class DQNLearner:
@@ -62,6 +132,8 @@ class DQNLearner:
         seed: int = 0,
         device: str | torch.device = "cpu",
     ) -> None:
+        from rldc.learners.dqn import DQNHead
+
         self.name = name
         self.n_agents = int(n_agents)
         self.n_actions = int(n_actions)
@@ -109,6 +181,8 @@ class DQNLearner:
     # --------------------------------------------------------------------------- act
     def act(self, state: NDArray, mask: NDArray[np.bool_], epsilon: float) -> NDArray[np.int64]:
         """Epsilon-greedy valid actions (B, n_agents) int64 from the shared Q-network."""
+        import torch
+
         rows = self._rows(state, "state")
         B = rows.shape[0] // self.n_agents
         m = self._mask_rows(mask, B)
@@ -116,14 +190,16 @@ class DQNLearner:
         a = self.head.act(obs, torch.from_numpy(np.ascontiguousarray(m)), float(epsilon))
         return a.cpu().numpy().astype(np.int64).reshape(B, self.n_agents)
 
-    @torch.no_grad()
     def q_values(self, state: NDArray, mask: NDArray[np.bool_]) -> NDArray[np.float32]:
         """Online Q values (B, n_agents, n_actions), -inf at masked actions (normalised units)."""
+        import torch
+
         rows = self._rows(state, "state")
         B = rows.shape[0] // self.n_agents
         m = torch.from_numpy(np.ascontiguousarray(self._mask_rows(mask, B)))
         obs = torch.from_numpy(np.array(rows, dtype=np.float32))
-        q = self.head.q_values(obs, m)
+        with torch.no_grad():
+            q = self.head.q_values(obs, m)
         return q.cpu().numpy().reshape(B, self.n_agents, self.n_actions)
 
     # ------------------------------------------------------------------------ update
@@ -145,6 +221,8 @@ class DQNLearner:
         Q(s,a) of the sampled batches, normalised units), ``grad_norm`` (pre-clipping) when a step
         ran (the coordinator keys them by decision; tags: :mod:`rldc.run.metrics`).
         """
+        import torch
+
         rows = self._rows(state, "state")
         B = rows.shape[0] // self.n_agents
         nxt = self._rows(next_state, "next_state")
@@ -225,7 +303,7 @@ class DQNLearner:
 
 class DQNFactory:
     """Builds one :class:`DQNLearner` per learned decision; ``state_fn`` gives their features.
-    Built by :meth:`rldc.learners.config.DQNConfig.make`; ``seed_of(name)`` seeds a decision's
+    Built by :meth:`DQNConfig.make`; ``seed_of(name)`` seeds a decision's
     head."""
 
     def __init__(self, cfg: DQNConfig, seed_of: SeedOf, device: str = "cpu") -> None:

@@ -11,23 +11,33 @@ than m.
 
 ``learner=distilled learner.heads=<heads.pt or an expert run>`` (:class:`DistilledFactory`) plays
 such heads; the decisions without a head follow their rules (``algo=distilled``: greedy's). The
-heads do not learn there (``update`` is a no-op): they were fitted by an expert run.
+heads do not learn there (``update`` is a no-op): they were fitted by an expert run. Its
+settings are :class:`DistilledConfig`.
+
+torch is imported where it is used: the registry (:mod:`rldc.learners.config`) and
+``rldc-train --help`` read the settings only.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import nn
 
 from rldc.algos.advantage import rule_block
 from rldc.envs.features import EncoderCache
-from rldc.learners.config import DistilledConfig, heads_file
+from rldc.learners.base import LearnerConfig, SeedOf, _bad
 
-__all__ = ["AdvantageHead", "DistilledFactory", "load_heads", "member_seed"]
+if TYPE_CHECKING:
+    import torch
+    from torch import nn
+
+__all__ = [
+    "AdvantageHead", "DistilledConfig", "DistilledFactory", "heads_file", "load_heads",
+    "member_seed",
+]  # fmt: skip
 
 MEMBER_STRIDE = 7919
 
@@ -59,6 +69,9 @@ class AdvantageHead:
 
     @staticmethod
     def _mlp(n_in: int, n_actions: int, hidden: int, seed: int) -> nn.Sequential:
+        import torch
+        from torch import nn
+
         with torch.random.fork_rng(devices=[]):  # seeded weights; torch's global stream kept
             torch.manual_seed(seed)
             return nn.Sequential(
@@ -79,6 +92,8 @@ class AdvantageHead:
         """The members' mean prediction (targets / scale)."""
         if len(self.nets) == 1:
             return self.nets[0](x)
+        import torch
+
         return torch.stack([net(x) for net in self.nets]).mean(0)
 
     @property
@@ -101,6 +116,8 @@ class AdvantageHead:
         the MSEs returned are unweighted. With ``members`` > 1 every member is fitted in turn
         (its own weights and shuffles) and the MSEs are of their mean. Returns (train,
         held-out) MSE in (bit/J)^2 of the targets fitted."""
+        import torch
+
         if floor is not None:
             g = np.maximum(g, floor)
         valid = m.astype(np.float32)
@@ -132,6 +149,8 @@ class AdvantageHead:
     ) -> tuple[float, float]:  # fmt: skip
         """(train, held-out) masked MSE in (bit/J)^2 of the members' mean prediction (what
         acting reads) against ``g`` (raised to ``floor``), the rows split as :meth:`fit` does."""
+        import torch
+
         if floor is not None:
             g = np.maximum(g, floor)
         cut = len(x) - int(held_out * len(x))
@@ -148,6 +167,8 @@ class AdvantageHead:
         With ``pessimism`` = kappa != 0 (and several members): the members' mean minus kappa
         times their standard deviation; kappa > 0 a lower confidence bound (an action the members
         disagree on must promise more), kappa < 0 an upper one."""
+        import torch
+
         with torch.no_grad():
             x = torch.from_numpy(np.array(state, dtype=np.float32))
             if self.pessimism != 0.0 and len(self.nets) > 1:
@@ -187,6 +208,8 @@ class AdvantageHead:
 def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
     """The heads of a ``heads.pt`` (decision -> state_dict, as ``learner=expert`` writes them),
     their widths read from the weights. ValueError when the file is missing or not such a file."""
+    import torch
+
     p = heads_file(path)
     if not p.is_file():
         raise ValueError(f"heads={str(path)!r}: must be a heads.pt (or the "
@@ -202,6 +225,40 @@ def load_heads(path: str | Path) -> dict[str, AdvantageHead]:
         raise ValueError(f"heads={str(path)!r}: not a heads.pt of fitted heads "
                          f"({type(err).__name__})") from None  # fmt: skip
     return heads
+
+
+def heads_file(path: str | Path) -> Path:
+    """The heads.pt that ``learner.heads`` names: the path itself, or a run directory's heads.pt."""
+    p = Path(path).expanduser()
+    return p / "heads.pt" if p.is_dir() else p
+
+
+@dataclass
+class DistilledConfig(LearnerConfig):
+    """Distilled RLDC (docs/expert.md): heads of a learned advantage over greedy, fitted by a
+    ``learner=expert`` run and played here (:class:`DistilledFactory`).
+    ``explore.anchor`` is the acting margin (bit/J over the planner's horizon; 0: the heads'
+    argmax)."""
+
+    kind: str = "distilled"
+    heads: str = ""  # a heads.pt, or the run directory of a learner=expert run
+
+    def validate(self) -> None:
+        super().validate()
+        if not isinstance(self.heads, str) or not self.heads:
+            _bad("heads", self.heads, "the path of a heads.pt (or a learner=expert run directory)")
+        if not heads_file(self.heads).is_file():
+            _bad("heads", self.heads, "an existing heads.pt (or a run directory holding one)")
+
+    def resolved(self) -> str:
+        """``heads`` as the absolute path of the file (a run directory: its heads.pt), so a
+        saved run reads the same file from any working directory."""
+        return str(heads_file(self.heads).resolve())
+
+    def make(
+        self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu"
+    ) -> DistilledFactory:
+        return DistilledFactory(self)
 
 
 class DistilledFactory:

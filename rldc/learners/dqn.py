@@ -1,4 +1,6 @@
-"""Deep Q-learning head for one RLDC learner type (ER, AP, LT, DC, FT or TD).
+"""Deep Q-learning head for one RLDC learner type (ER, AP, LT, DC, FT or TD): a part of the
+``learner=dqn`` learner, whose file is :mod:`rldc.learners.deep` (its settings
+:class:`rldc.learners.deep.DQNConfig` and the per-decision learner that owns a head).
 
 The deep variant of RLDC replaces every tabular learner *type* by one neural Q-function shared by
 all agents of that type, trained from one replay buffer shared by those agents. A
@@ -53,15 +55,16 @@ import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import asdict
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from rldc.learners.config import DQNConfig
+if TYPE_CHECKING:  # the head reads the settings it is handed: no import of the learner's file
+    from rldc.learners.deep import DQNConfig
 
-__all__ = ["DQNConfig", "DQNHead"]
+__all__ = ["DQNHead"]
 
 _REPLAYS = ("ring", "torchrl")
 _KEYS = ("obs", "action", "reward", "next_obs", "next_mask", "discount")
@@ -278,7 +281,7 @@ class DQNHead:
     Args:
         obs_dim: length of one agent's observation vector.
         n_actions: size of the (per-agent) discrete action space.
-        cfg: hyper-parameters (:class:`rldc.learners.config.DQNConfig`, validated when built;
+        cfg: hyper-parameters (:class:`rldc.learners.deep.DQNConfig`, validated when built;
             ``sigma`` is the discount; the exploration settings are the caller's).
         device: where the networks (and, unless ``storage="memmap"``, the replay) live.
         seed: seeds the network initialisation, exploration and replay sampling.

@@ -3,17 +3,24 @@
 One :class:`TabularQ` holds the Q tables of all agents taking the same kind of decision (e.g.
 every leader's LT learner). Each agent owns a separate table mapping a state key (``bytes``) to a
 row of Q values; rows are created only when an agent is updated in that state.
+
+``learner=tabular`` (:class:`TabularConfig`, the paper's learners) builds a
+:class:`TabularFactory`: one :class:`TabularLearner` per learned decision.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from rldc.learners.config import TabularConfig
+from rldc.learners.base import LearnerConfig, SeedOf, _one_of, _real
+
+Q_OVER = ("independent", "joint")
+TABULAR_STATES = ("printed", "local")  # rldc.algos.states.STATE_FNS (which imports the simulator)
 
 JOINT_LIMIT = 10_000
 """Largest joint action space (``n_actions ** n_agents``) accepted with ``q_over="joint"``."""
@@ -422,10 +429,33 @@ class TabularLearner:
         self.q.load_state_dict(d)
 
 
+@dataclass
+class TabularConfig(LearnerConfig):
+    """The paper's learners: sparse Q tables, eq. (25)."""
+
+    kind: str = "tabular"
+    beta: float = 0.1  # learning rate (eq. 25)
+    q_over: str = "independent"  # or "joint" where the joint action space is <= 1e4
+    state: str = "printed"  # the paper's states, or "local" (rldc/algos/states.py)
+
+    def validate(self) -> None:
+        super().validate()
+        _real("beta", self.beta, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
+        _one_of("q_over", self.q_over, Q_OVER)
+        _one_of("state", self.state, TABULAR_STATES)
+
+    def make(
+        self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu"
+    ) -> TabularFactory:
+        from rldc.algos.states import STATE_FNS
+
+        return TabularFactory(self, rng, STATE_FNS[self.state])
+
+
 class TabularFactory:
     """Builds one :class:`TabularLearner` per learned decision (all sharing the learners'
     generator ``rng``); ``state_fn`` gives their integer states (``learner.state``). Built by
-    :meth:`rldc.learners.config.TabularConfig.make`."""
+    :meth:`TabularConfig.make`."""
 
     def __init__(
         self, cfg: TabularConfig, rng: np.random.Generator, state_fn: Callable[..., Any]

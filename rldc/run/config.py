@@ -1,9 +1,9 @@
 """Dataclass schemas of the Hydra config groups and range validation (one clear error per key).
 
 Groups: ``env`` (a :class:`rldc.model.scenario.Scenario`), ``algo`` (which decisions are learned),
-``learner`` (``tabular`` or ``dqn``: the learners' own settings dataclasses,
-:mod:`rldc.learners.config`), ``experiment`` (presets with their own sweeps). Hydra refuses unknown
-keys and wrong types against these schemas; :func:`validate` checks value ranges, through the
+``learner`` (a kind of the registry :mod:`rldc.learners.config`: the settings dataclass in the
+learner's own file), ``experiment`` (presets with their own sweeps). Hydra refuses unknown keys
+and wrong types against these schemas; :func:`validate` checks value ranges, through the
 dataclasses' own checks for ``env`` and ``learner``.
 """
 
@@ -16,7 +16,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from rldc.learners.config import LEARNERS, DistilledConfig, TabularConfig, learner_config
+from rldc.learners.config import LEARNERS, learner_config
+from rldc.learners.distilled import DistilledConfig
 from rldc.model.decisions import (
     DECISIONS,
     ROLLOUT_DECISIONS,
@@ -255,7 +256,7 @@ def check_plan(c: dict[str, Any]) -> None:
 def schema_keys(kind: str = "tabular") -> list[str]:
     """Every dotted key of the full config schema (with the ``kind`` learner)."""
     base = OmegaConf.structured(Config)
-    base.learner = OmegaConf.structured(LEARNERS.get(kind, TabularConfig))
+    base.learner = OmegaConf.structured(LEARNERS.get(kind, LEARNERS["tabular"]))
     out: list[str] = []
 
     def walk(node: Any, prefix: str) -> None:
