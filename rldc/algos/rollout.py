@@ -57,10 +57,10 @@ DECIDED = ROLLOUT_DECISIONS
 POPULARITY = ROLLOUT_POPULARITY
 #: Where the copies put the devices (module docstring).
 POSITIONS = ROLLOUT_POSITIONS
-#: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
-#: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
 #: Rollout batches (one per number of valid candidates) a planner keeps.
 KEPT_BATCHES = 4
+#: The state attributes of a Simulator copied into every row of the rollout batch (the masks and
+#: caches follow from them by ``refresh``; the devices are copied by ``set_devices``).
 STATE = ("leader_cell", "follower_off", "leader_of", "energy", "placement_L", "omega_L",
          "omega_F", "popularity", "cell_requests")  # fmt: skip
 
@@ -155,7 +155,9 @@ class RolloutPlanner:
         self.compact = bool(compact)
         self._base_policy = base_policy
         self._batches: OrderedDict[int, list[Any]] = OrderedDict()  # n -> [sim, policy, devices]
-        self.batch, self.policy = self._batch(self.n_cand)  # the last gains' batch
+        # the last gains' batch and the base policy bound to it (made by the first gains)
+        self.batch: Simulator | None = None
+        self.policy: Coordinator | None = None
         self.last_rows = 0  # rows x slots the last ``gains`` simulated (planner slots)
 
     # -------------------------------------------------------------- futures

@@ -14,7 +14,7 @@ claims (RLDC > fixed swarm > no swarm, Fig. 2) are judged by
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -64,35 +64,35 @@ def _all(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
     return described
 
 
-def _common(runs: list[dict[str, Any]]) -> int:
-    return min(len(r["ee"]) for r in runs)
+def _by_player(runs: Sequence[str | Path]) -> Iterator[tuple[str, list[dict[str, Any]], int]]:
+    """Per player with runs: (player, its runs described, their common number of episodes)."""
+    described = _all(runs)
+    for player in ("greedy", "expert", "planner"):
+        mine = [d for d in described if d["player"] == player]
+        if mine:
+            yield player, mine, min(len(d["ee"]) for d in mine)
 
 
 def system_rows(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
     """Per (player, system): seeds, episodes (the common first ones of the player's runs), mean
     E^effi and its interval (over seeds, or over episodes for one seed), and, for the expert, the
     system's greedy heuristic on the same episodes."""
-    described = _all(runs)
     out = []
-    for player in ("greedy", "expert", "planner"):
-        mine = [d for d in described if d["player"] == player]
-        if not mine:
-            continue
-        n = _common(mine)
+    for player, mine, n in _by_player(runs):
         for system in SYSTEMS:
             rs = [d for d in mine if d["system"] == system]
             if not rs:
                 continue
             per_seed = [float(np.mean(d["ee"][:n])) for d in rs]
-            est = mean_ci(per_seed) if len(rs) > 1 else mean_ci(rs[0]["ee"][:n])
+            sample = per_seed if len(rs) > 1 else rs[0]["ee"][:n]  # what the interval is over
+            est = mean_ci(sample)
             g = [d["greedy"][:n] for d in rs if len(d["greedy"]) >= n]
             out.append({
                 "player": player, "system": system, "seeds": len(rs), "episodes": n,
                 "K": rs[0]["K"], "ee": est.mean, "ci95": est.ci95,
                 "over": "seeds" if len(rs) > 1 else "episodes",
                 "greedy": float(np.mean(g[0])) if g else float("nan"),
-                "per_seed": per_seed,
-                "sample": per_seed if len(rs) > 1 else rs[0]["ee"][:n],  # what ci95 is over
+                "per_seed": per_seed, "sample": sample,
             })  # fmt: skip
     return out
 
@@ -101,13 +101,8 @@ def pair_rows(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
     """Per player and pair of systems (:data:`PAIRS`): the mean of per-episode ratios
     better / worse on the common episodes (each system's seeds averaged per episode first) and
     its Student-t 95% interval over episodes."""
-    described = _all(runs)
     out = []
-    for player in ("greedy", "expert", "planner"):
-        mine = [d for d in described if d["player"] == player]
-        if not mine:
-            continue
-        n = _common(mine)
+    for player, mine, n in _by_player(runs):
         per = {s: np.mean([d["ee"][:n] for d in mine if d["system"] == s], axis=0)
                for s in SYSTEMS if any(d["system"] == s for d in mine)}  # fmt: skip
         for hi, lo in PAIRS:
