@@ -108,6 +108,7 @@ def refit_pooled(
     from rldc.run.checkpoint import load_checkpoint
     from rldc.run.config import scenario_from_cfg
     from rldc.run.evaluation import evaluate, run_config
+    from rldc.run.rundir import CHECKPOINT
     from rldc.sim.simulator import Simulator
 
     if not runs:
@@ -117,7 +118,7 @@ def refit_pooled(
         raise ValueError("refit_pooled: the runs' env or algo differ; pool runs of one system")
     rows, layouts = [], 0
     for run, c in zip(runs, configs, strict=True):
-        state = load_checkpoint(Path(run) / "checkpoint.pt")[1]["expert"]
+        state = load_checkpoint(Path(run) / CHECKPOINT)[1]["expert"]
         if decision not in (state["rounds"][0] if state["rounds"] else {}):
             raise ValueError(f"{run}: no {decision} labels (learner.decisions of the run)")
         rows += [{decision: r[decision]} for r in state["rounds"]]
