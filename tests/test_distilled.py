@@ -110,7 +110,9 @@ def test_heads_setting_required_and_file_checked(make_cfg, tmp_path) -> None:
 
 
 def test_algo_distilled_needs_the_distilled_learner(make_cfg) -> None:
-    with pytest.raises(ConfigError, match=r"learner='tabular': must be distilled with algo="):
+    with pytest.raises(
+        ConfigError, match=r"learner='tabular': must be distilled or dqfd with algo="
+    ):
         validate(make_cfg("algo=distilled"))
 
 

@@ -104,6 +104,19 @@ def test_safe_names(text: str, name: str) -> None:
     assert re.fullmatch(r"[A-Za-z0-9._+@-]+", safe_name(text))
 
 
+def test_long_names_are_cut_with_a_digest_of_the_whole() -> None:
+    """A long path among the overrides would exceed the file system's 255-byte name limit."""
+    from rldc.run.config import NAME_MAX
+
+    long_a = "learner.start=" + "runs/x/" * 60
+    long_b = long_a[:-1] + "y"
+    a, b = safe_name(long_a), safe_name(long_b)
+    assert len(a) == len(b) == NAME_MAX and a != b and a == safe_name(long_a)
+    assert a.startswith("learner.start-runs_x_") and re.fullmatch(r"[A-Za-z0-9._+@~-]+", a)
+    short = "seed=1," * 28  # NAME_MAX characters once made safe: kept whole
+    assert safe_name(short) == short.replace("=", "-").replace(",", "-")
+
+
 # ------------------------------------------------------------------ item 6: signals
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_checkpoints_and_resume_is_exact(tmp_path: Path, monkeypatch, sig) -> None:

@@ -15,7 +15,10 @@ import numpy as np
 
 from rldc.run.stats import mean_ci
 
-__all__ = ["COLUMNS", "expert_rows", "recipe_line", "refit_pooled", "round_rows", "write_csv"]
+__all__ = [
+    "COLUMNS", "expert_rows", "export_start", "recipe_line", "refit_pooled", "round_rows",
+    "write_csv",
+]  # fmt: skip
 
 #: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
 #: ratios to greedy on the same episodes (``ratio_ci95`` over episodes), ``ratio_of_means`` the
@@ -144,3 +147,28 @@ def refit_pooled(
             "layouts": layouts, "mse": mse[decision], "validation": val, "margin": margin,
             "ratio": float(r.mean()), "ratio_ci95": mean_ci(r.tolist()).ci95,
             "ratio_of_means": float(v.mean() / g.mean()), "values": v.tolist()}  # fmt: skip
+
+
+def export_start(run: str | Path, out: str | Path) -> Path:
+    """A ``learner=dqfd`` start directory ``out`` from a ``learner=expert`` run: a copy of its
+    ``heads.pt`` and its checkpoint's labels as ``labels.npz`` (runs written before the expert
+    learner wrote ``labels.npz`` itself). ``out`` must not exist; the run is only read."""
+    import shutil
+
+    from rldc.learners.expert import HEADS, LABELS, save_labels
+    from rldc.run.checkpoint import load_checkpoint
+    from rldc.run.rundir import CHECKPOINT
+
+    run, out = Path(run), Path(out)
+    _summary(run)
+    if out.exists():
+        raise ValueError(f"{out}: exists (a start directory is written once)")
+    rounds = load_checkpoint(run / CHECKPOINT)[1]["expert"]["rounds"]
+    out.mkdir(parents=True)
+    try:
+        shutil.copyfile(run / HEADS, out / HEADS)
+        save_labels(rounds, out / LABELS)
+    except BaseException:
+        shutil.rmtree(out)
+        raise
+    return out

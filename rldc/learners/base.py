@@ -281,6 +281,17 @@ class LearnerConfig:
         ``ValueError`` ``<dotted key>=<value>: must be <allowed>`` (the full key, ``learner.``
         included). Default: nothing to check."""
 
+    def resolved(self) -> dict[str, Any]:
+        """The settings naming files, as absolute paths (the saved config holds these, so a
+        saved run reads the same files from any working directory). Default: none."""
+        return {}
+
+    def heads_factory(self) -> Any | None:
+        """A learner starting from fitted heads: a factory holding them (``heads``: decision ->
+        head; ``factory(decision, sim)`` checks a head against the scenario), which the run
+        system builds on every learned decision before anything is written. Default: None."""
+        return None
+
     def make(self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu") -> Any:
         """The learner factory: ``factory(decision, sim)`` builds one decision's learner and
         ``factory.state_fn(obs, sim, role)`` gives the states it reads. ``rng`` is the learners'

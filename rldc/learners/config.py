@@ -26,6 +26,7 @@ OWN_FILE: dict[str, str] = {
     "tabular": "rldc.learners.tabular:TabularConfig",
     "dqn": "rldc.learners.deep:DQNConfig",
     "distilled": "rldc.learners.distilled:DistilledConfig",
+    "dqfd": "rldc.learners.dqfd:DQfDConfig",
     "expert": "rldc.learners.expert:ExpertConfig",
     "mappo": "rldc.learners.mappo:MAPPOConfig",
     "qmix": "rldc.learners.qmix:QMIXConfig",

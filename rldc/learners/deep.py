@@ -258,6 +258,8 @@ class DQNLearner:
             metrics["loss"] = out["loss"]
             metrics["q"] = out["q_mean"]
             metrics["grad_norm"] = out["grad_norm"]
+            if "demo_loss" in out:
+                metrics["demo"] = out["demo_loss"]
         return metrics
 
     # ------------------------------------------------------------------- persistence

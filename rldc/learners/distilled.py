@@ -250,10 +250,13 @@ class DistilledConfig(LearnerConfig):
         if not heads_file(self.heads).is_file():
             _bad("heads", self.heads, "an existing heads.pt (or a run directory holding one)")
 
-    def resolved(self) -> str:
+    def resolved(self) -> dict[str, Any]:
         """``heads`` as the absolute path of the file (a run directory: its heads.pt), so a
         saved run reads the same file from any working directory."""
-        return str(heads_file(self.heads).resolve())
+        return {"heads": str(heads_file(self.heads).resolve())}
+
+    def heads_factory(self) -> DistilledFactory:
+        return DistilledFactory(self)
 
     def make(
         self, *, rng: np.random.Generator, seed_of: SeedOf, device: str = "cpu"

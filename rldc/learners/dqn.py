@@ -346,6 +346,10 @@ class DQNHead:
         self.n_updates = 0  # gradient steps ever taken
         self._warm_rows = 0  # transitions stored once replay_size >= warmup
         self._scheduled_done = 0  # scheduled gradient steps already run
+        self._demo: dict[str, torch.Tensor] | None = None  # set_demos: DQfD's demonstrations
+        self.demo_weight = 0.0
+        self.demo_margin = 0.0
+        self._demo_gen = torch.Generator(device=self.device).manual_seed(seed + 0x5DEECE66D)
 
     # ----------------------------------------------------------------------------- acting
 
@@ -460,6 +464,46 @@ class DQNHead:
         total = math.floor(self.cfg.replay_ratio * self._warm_rows / self.cfg.batch_size + 1e-9)
         return max(total - self._scheduled_done, 0)
 
+    # ----------------------------------------------------------------------------- demos
+
+    def set_demos(
+        self, obs: torch.Tensor, action: torch.Tensor, mask: torch.Tensor, weight: float,
+        margin: float,
+    ) -> None:  # fmt: skip
+        """Demonstrations for DQfD's large-margin loss (Hester et al., 2018): every gradient
+        step adds ``weight`` x the mean over ``batch_size`` demonstrated rows (drawn uniformly,
+        with replacement, from a private generator) of ``max_a [Q(s, a) + margin [a != a_E]] -
+        Q(s, a_E)``, the max over the row's valid actions (``mask``; a_E must be valid there).
+        ``margin`` is in the Q-values' (normalised) units."""
+        self._check_obs_mask(obs, mask)
+        n = obs.shape[0]
+        if n == 0 or action.shape != (n,) or action.dtype.is_floating_point:
+            raise ValueError(f"demos: action must be an integer tensor of shape ({n},), n >= 1")
+        if not bool(mask.gather(1, action.long().unsqueeze(1)).all()):
+            raise ValueError("demos: a demonstrated action is masked in its own row")
+        if not (math.isfinite(weight) and weight >= 0.0 and math.isfinite(margin)
+                and margin > 0.0):  # fmt: skip
+            raise ValueError(f"demos: weight={weight!r} must be >= 0, margin={margin!r} > 0")
+        dev = self.device
+        self._demo = {"obs": obs.to(dev, torch.float32), "action": action.to(dev, torch.int64),
+                      "mask": mask.to(dev)}  # fmt: skip
+        self.demo_weight, self.demo_margin = float(weight), float(margin)
+
+    def demo_loss(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """The large-margin loss of :meth:`set_demos` on the demonstrated rows ``idx`` (default:
+        a batch drawn from the demonstrations' generator), with its gradient."""
+        d = self._demo
+        if d is None:
+            raise ValueError("demo_loss: no demonstrations (set_demos first)")
+        if idx is None:
+            n = d["obs"].shape[0]
+            idx = torch.randint(0, n, (self.cfg.batch_size,), generator=self._demo_gen,
+                                device=self.device)  # fmt: skip
+        q, a, m = self.net(d["obs"][idx]), d["action"][idx].unsqueeze(1), d["mask"][idx]
+        bonus = torch.full_like(q, self.demo_margin).scatter(1, a, 0.0)
+        best = (q + bonus).masked_fill(~m, float("-inf")).max(1).values
+        return (best - q.gather(1, a).squeeze(1)).mean()
+
     # ----------------------------------------------------------------------------- learning
 
     @torch.no_grad()
@@ -488,8 +532,9 @@ class DQNHead:
         q = self.net(b["obs"])
         q_sa = q.gather(1, b["action"].unsqueeze(1)).squeeze(1)
         loss = F.huber_loss(q_sa, y, delta=self.cfg.huber_delta)
+        demo = self.demo_loss() if self._demo is not None else torch.zeros(())
         self.optim.zero_grad(set_to_none=True)
-        loss.backward()
+        (loss + self.demo_weight * demo).backward()
         gnorm = torch.nn.utils.clip_grad_norm_(self._online_params, self.cfg.grad_clip)
         self.optim.step()
         self.n_updates += 1
@@ -501,14 +546,15 @@ class DQNHead:
                     torch._foreach_lerp_(
                         self._target_params, self._online_params, self.cfg.target_tau
                     )
-        return loss.detach(), q_sa.detach().mean(), gnorm.detach()
+        return loss.detach(), q_sa.detach().mean(), gnorm.detach(), demo.detach()
 
     def update(self, steps: int | None = None) -> dict[str, float] | None:
         """Run the scheduled gradient steps (or exactly ``steps`` if given, which leaves the
         schedule untouched).
 
         Returns ``{"loss", "q_mean", "grad_norm", "steps"}`` (means over the steps run; q_mean is
-        the mean Q(s, a) of the sampled batches, grad_norm the pre-clipping norm), or ``None``
+        the mean Q(s, a) of the sampled batches, grad_norm the pre-clipping norm; ``demo_loss``
+        too with demonstrations, the TD loss being ``loss``), or ``None``
         when no step ran: fewer than ``warmup`` transitions stored, or none due.
         """
         if len(self._replay) < max(self.cfg.warmup, 1):
@@ -524,7 +570,8 @@ class DQNHead:
             return None
         stats = [self._grad_step(self._replay.sample(self.cfg.batch_size)) for _ in range(k)]
         mean = torch.stack([torch.stack(s) for s in stats]).float().mean(0).tolist()
-        return {"loss": mean[0], "q_mean": mean[1], "grad_norm": mean[2], "steps": float(k)}
+        out = {"loss": mean[0], "q_mean": mean[1], "grad_norm": mean[2], "steps": float(k)}
+        return out if self._demo is None else {**out, "demo_loss": mean[3]}
 
     # ----------------------------------------------------------------------------- checkpoint
 
@@ -552,6 +599,7 @@ class DQNHead:
             "act_rng": self._act_gen.get_state().clone(),
             "act_rng_device": _gen_kind(self._act_gen),
             "replay": self._replay.state_dict(include_replay),
+            "demo_rng": self._demo_gen.get_state().clone(),  # the demonstrations are the caller's
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -591,6 +639,8 @@ class DQNHead:
             self._act_gen.set_state(d["act_rng"])
         else:
             _warn_gen("exploration", d["act_rng_device"], self._act_gen)
+        if "demo_rng" in d and _gen_kind(self._demo_gen) == d["act_rng_device"]:
+            self._demo_gen.set_state(d["demo_rng"])
         rep = dict(d["replay"])
         if _gen_kind(self._replay.gen) != rep["rng_device"]:
             _warn_gen("replay sampling", rep["rng_device"], self._replay.gen)

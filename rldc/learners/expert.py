@@ -43,7 +43,7 @@ import numpy as np
 from rldc.algos.labels import ShardJob, collect_shard, join_rows
 from rldc.learners.base import LearnerConfig, TrainerError, _bad, _int_at_least, _one_of, _real
 
-__all__ = ["ExpertConfig", "ExpertTrainer", "TEACHERS"]
+__all__ = ["ExpertConfig", "ExpertTrainer", "LABELS", "TEACHERS", "load_labels", "save_labels"]
 
 #: learner.teacher -> the planner's (popularity, positions) readings (rldc.algos.rollout).
 TEACHERS = {"observed": ("estimated", "cell"), "privileged": ("known", "exact")}
@@ -281,6 +281,47 @@ def save_heads(heads: dict[str, dict], path: Any) -> None:
     os.replace(tmp, path)
 
 
+LABELS = "labels.npz"  # the rounds' labels the last fit read (learner=dqfd's demonstrations)
+
+
+def save_labels(rounds: list[dict[str, dict[str, np.ndarray]]], path: Any) -> None:
+    """Write the rounds' label rows (per decision, the columns of :data:`rldc.algos.labels.COLS`
+    concatenated over the rounds) as a compressed ``labels.npz`` with keys ``<d>/<column>``,
+    atomically."""
+    import os
+
+    from rldc.algos.labels import COLS
+
+    arrays = {f"{d}/{c}": np.concatenate([r[d][c] for r in rounds])
+              for d in (rounds[0] if rounds else {}) for c in COLS}  # fmt: skip
+    tmp = path.with_name(f".{path.name}.tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_labels(path: Any) -> dict[str, dict[str, np.ndarray]]:
+    """The label rows of a ``labels.npz`` (:func:`save_labels`): decision -> column -> array.
+    ValueError when the file is missing or not such a file."""
+    from pathlib import Path
+
+    from rldc.algos.labels import COLS
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{str(path)!r}: no such labels file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            out: dict[str, dict[str, np.ndarray]] = {}
+            for key in z.files:
+                d, c = key.split("/")
+                out.setdefault(d, {})[c] = z[key]
+    except Exception as err:  # noqa: BLE001 - zip, key and format errors alike: one line
+        raise ValueError(f"{str(path)!r}: not a labels file ({type(err).__name__})") from None
+    if not out or any(set(cols) != set(COLS) for cols in out.values()):
+        raise ValueError(f"{str(path)!r}: not a labels file (columns {list(COLS)} per decision)")
+    return out
+
+
 # ---------------------------------------------------------------------------- the trainer
 class ExpertTrainer:
     """The rounds of expert iteration as units of work (:class:`rldc.learners.base.Trainer`):
@@ -409,6 +450,7 @@ class ExpertTrainer:
             scalars[f"{T_GAIN}_{d}"] = float(np.maximum(best, 0.0).mean())
         st["heads"] = {d: h.state_dict() for d, h in heads.items()}
         save_heads(st["heads"], ctx.out / HEADS)
+        save_labels(st["rounds"], ctx.out / LABELS)
         st["margin"] = self._choose_margin(ctx, heads)
         values = self._test(ctx)
         st["walls"]["evaluate"] += time.perf_counter() - t1
@@ -463,6 +505,7 @@ class ExpertTrainer:
             "rounds": len(st["eval_history"]),
             "margin": st["margin"],
             "heads": HEADS if st["heads"] else None,  # learner=distilled learner.heads=<run>
+            "labels": LABELS if st["heads"] else None,  # learner=dqfd learner.start=<run>
             "wall_by_phase_s": st["walls"],
             "history": st["history"],
         }

@@ -16,8 +16,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from rldc.learners.base import LearnerConfig
 from rldc.learners.config import LEARNERS, learner_config
-from rldc.learners.distilled import DistilledConfig
 from rldc.model.decisions import (
     DECISIONS,
     ROLLOUT_DECISIONS,
@@ -184,34 +184,34 @@ def validate(cfg: DictConfig | dict) -> dict[str, Any]:
         raise ConfigError(str(err)) from None
     if sc.K < 1:  # a Scenario may hold no devices (the simulator's edge case), a run may not
         _fail("env.K", sc.K, "an integer >= 1 in a run (without devices no task is ever served)")
-    if isinstance(lc, DistilledConfig):
-        check_distilled(lc, al, sc)
-        c["learner"] = {**lr, "heads": lc.resolved()}  # the run reads this file from anywhere
+    try:
+        factory = lc.heads_factory()
+    except ValueError as err:
+        raise ConfigError(f"learner.{err}") from None
+    if factory is not None:
+        check_heads(lc, factory, al, sc)
     elif al.get("name") == "distilled":
-        _fail("learner", lr.get("kind", "tabular"), "distilled with algo=distilled (it plays "
-              "fitted heads: learner=distilled learner.heads=<heads.pt>)")  # fmt: skip
+        _fail("learner", lr.get("kind", "tabular"), "distilled or dqfd with algo=distilled (it "
+              "starts from fitted heads: learner=distilled learner.heads=<heads.pt>)")  # fmt: skip
+    c["learner"] = {**lr, **lc.resolved()}  # the run reads these files from anywhere
     return c
 
 
-def check_distilled(lc: DistilledConfig, al: dict[str, Any], sc: Scenario) -> None:
-    """``learner=distilled``: every learned decision has a head in ``learner.heads`` that fits
-    this scenario (its inputs and actions)."""
-    from rldc.learners.distilled import DistilledFactory
+def check_heads(lc: LearnerConfig, factory: Any, al: dict[str, Any], sc: Scenario) -> None:
+    """A learner starting from fitted heads (``learner=distilled``, ``dqfd``): every learned
+    decision has a head in its file that fits this scenario (its inputs and actions)."""
     from rldc.model.decisions import decisions_of
     from rldc.sim.simulator import Simulator
 
-    try:
-        factory = DistilledFactory(lc)
-    except ValueError as err:
-        raise ConfigError(f"learner.{err}") from None
+    key = f"learner.{next(iter(lc.resolved()))}"
     held = sorted(factory.heads)
     learned = [d for d in DECISIONS if al[d] == "learn"]
     missing = [d for d in learned if d not in held]
     if missing:
         _fail(f"algo.{missing[0]}", "learn",
-              f"a rule: learner.heads holds heads of {held} only")  # fmt: skip
+              f"a rule: {key} holds heads of {held} only")  # fmt: skip
     if not learned:
-        _fail(f"algo.{held[0]}", al[held[0]], f"learn: learner=distilled needs a learned "
+        _fail(f"algo.{held[0]}", al[held[0]], f"learn: learner={lc.kind} needs a learned "
               f"decision among the heads' {held}")  # fmt: skip
     sim, dec = Simulator(sc, batch_size=1, seed=0), decisions_of(sc)
     for d in learned:
@@ -390,10 +390,21 @@ def complete(cfg: Any) -> dict[str, Any]:
 _UNSAFE = re.compile(r"[^A-Za-z0-9._+@-]")
 
 
+NAME_MAX = 200  # longest directory name made from overrides (chars; names are ASCII)
+
+
 def safe_name(text: str) -> str:
     """A file/directory name that pastes unquoted into a shell and into a Hydra override: no
     ``=`` or ``,`` (``env.K=1000,seed=1`` -> ``env.K-1000+seed-1`` with Hydra's separators set to
-    ``-`` and ``+``; ``[64,64]`` -> ``64-64``)."""
+    ``-`` and ``+``; ``[64,64]`` -> ``64-64``). A name over :data:`NAME_MAX` characters (a
+    long path among the overrides) is cut and ends with a digest of the whole (the same overrides
+    always give the same name)."""
     text = text.replace("=", "-").replace(",", "-").replace("/", "_").replace(":", "-")
     text = re.sub(r"[\[\](){}'\" ]", "", text)
-    return _UNSAFE.sub("_", text) or "default"
+    text = _UNSAFE.sub("_", text) or "default"
+    if len(text) > NAME_MAX:  # a file system's name limit (255 bytes): cut, then a digest
+        import hashlib
+
+        digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+        text = f"{text[: NAME_MAX - 13]}~{digest}"
+    return text

@@ -33,6 +33,7 @@ DECISION_TAGS = {
     "replay": "replay/{d}",  # transitions in the replay buffer
     "grad_steps": "charts/grad_steps_{d}",  # gradient steps of the update
     "loss": "losses/{d}",
+    "demo": "losses/demo_{d}",  # learner=dqfd: the large-margin loss on the demonstrations
     "q": "q/{d}",  # mean Q(s, a) of the sampled batches (normalised units)
     "grad_norm": "grad_norm/{d}",  # before clipping
 }

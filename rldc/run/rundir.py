@@ -27,7 +27,8 @@ RESUMABLE_KEYS = (
 )  # fmt: skip
 # The files a run writes (removed by train.overwrite=true); Hydra's .hydra/ and log are the CLI's.
 RUN_FILES = (CHECKPOINT, CHECKPOINT + ".tmp", SUMMARY, CONFIG, "metrics.csv",
-             "events.out.tfevents.*", "eval_*.json", "replay*", "heads.pt")  # fmt: skip
+             "events.out.tfevents.*", "eval_*.json", "replay*", "heads.pt",
+             "labels.npz")  # fmt: skip
 
 
 class RunError(RuntimeError):
