@@ -189,3 +189,21 @@ def test_resume_after_a_kill_gives_identical_numbers(tmp_path: Path) -> None:
     for key in ("eval_ee", "eval_history", "train_slots", "greedy_ee", "rollouts"):
         assert b[key] == a[key], key
     assert same_metrics(cut, full)
+
+
+def test_lean_checkpoint_omits_the_replay_and_keeps_the_nets(tmp_path: Path) -> None:
+    """learner.checkpoint_replay=false: the same training (the nets equal the full run's), a
+    checkpoint without the replay rows; a resume from it runs (on a refilled replay)."""
+    from rldc.run.checkpoint import load_checkpoint
+
+    full, lean = tmp_path / "full", tmp_path / "lean"
+    assert rldc_train([*TINY, f"hydra.run.dir={full}"]) == 0
+    assert rldc_train([*TINY, "learner.checkpoint_replay=false", f"hydra.run.dir={lean}"]) == 0
+    a, b = (load_checkpoint(run / "checkpoint.pt")[1] for run in (full, lean))
+    assert a["parts"]["rows"] is not None and b["parts"]["rows"] is None
+    for k, v in a["parts"]["loss"].items():
+        assert torch.equal(v, b["parts"]["loss"][k]), k
+    assert (lean / "checkpoint.pt").stat().st_size < (full / "checkpoint.pt").stat().st_size
+    more = [*TINY, "train.episodes=6", "learner.checkpoint_replay=false"]
+    assert rldc_train([*more, f"train.resume={lean}"]) == 0
+    assert json.loads((lean / "summary.json").read_text())["train_episodes"] == 6

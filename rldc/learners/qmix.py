@@ -13,7 +13,8 @@ local values are the targets' masked maxima) and ``SoftUpdate`` (``target_tau``)
 A unit is one rollout of ``rollout_episodes`` episodes (:mod:`rldc.learners.torchrl_parts`) into
 a replay buffer (``TensorDictReplayBuffer``, ``buffer_size`` env-slots), then
 ``replay_ratio`` x (the rollout's env-slots) / ``batch_size`` gradient steps once the buffer holds
-``warmup`` env-slots. The buffer is checkpointed with the nets: a resumed run is exact.
+``warmup`` env-slots. The buffer is checkpointed with the nets: a resumed run is exact
+(``checkpoint_replay=false``: lean checkpoints without it; a resume then refills the replay).
 """
 
 from __future__ import annotations
@@ -21,7 +22,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from rldc.learners.base import LearnerConfig, _bad, _int_at_least, _is_int, _one_of, _real
+from rldc.learners.base import (
+    LearnerConfig,
+    _bad,
+    _bool,
+    _int_at_least,
+    _is_int,
+    _one_of,
+    _real,
+)
 from rldc.learners.torchrl_parts import (
     FaceTrainer,
     check_acting,
@@ -61,6 +70,9 @@ class QMIXConfig(LearnerConfig):
     target_tau: float = 0.01  # Polyak factor of the target nets (1.0: hard copies)
     grad_clip: float = 10.0  # max global gradient L2 norm (inf: no clipping)
     reward_scale: float = 0.01  # rewards (bit/J) are multiplied by this
+    # false: lean checkpoints (the nets and optimiser only: a resume restarts the replay empty,
+    # so it is not the uninterrupted run); the default 20,000-slot replay is ~840 MB at Table I
+    checkpoint_replay: bool = True
 
     def validate(self) -> None:
         super().validate()
@@ -79,6 +91,7 @@ class QMIXConfig(LearnerConfig):
         _real("target_tau", self.target_tau, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
         _real("grad_clip", self.grad_clip, lambda v: v > 0, "> 0 (inf: no clipping)", inf=True)
         _real("reward_scale", self.reward_scale, lambda v: v > 0, "> 0")
+        _bool("checkpoint_replay", self.checkpoint_replay)
 
     def check_run(self, c: dict[str, Any]) -> None:
         check_face_run(c, self.kind, self.rollout_episodes)
@@ -228,7 +241,7 @@ class QMIXLearner:
     def state_dict(self) -> dict[str, Any]:
         import torch
 
-        n = len(self.rb)
+        n = len(self.rb) if self.cfg.checkpoint_replay else 0
         rows = td_state(self.rb.storage.get(torch.arange(n))) if n else None
         return {"loss": self.loss.state_dict(), "opt": self.opt.state_dict(), "rows": rows,
                 "cursor": self.rb.writer._cursor}  # fmt: skip
