@@ -456,3 +456,13 @@ def test_rldc_eval_of_an_expert_run_plays_the_runs_own_evaluation(tmp_path: Path
     run = train(c, tmp_path / "run")
     out = evaluate_run(tmp_path / "run")
     assert out["eval_ee"] == run["eval_ee"] and out["checkpoint_episode"] is None
+
+
+def test_choose_margin_takes_the_highest_mean_and_the_first_of_ties() -> None:
+    """By hand: means 2, 3, 3, 1 over the validation episodes -> margin 25 (the first of the
+    two best), and every margin's mean returned."""
+    from rldc.learners.expert import choose_margin
+
+    values = {0.0: [1.0, 3.0], 25.0: [2.0, 4.0], 50.0: [3.0, 3.0], 100.0: [0.0, 2.0]}
+    margin, val = choose_margin(lambda m: values[m], [0, 25, 50, 100])
+    assert margin == 25.0 and val == {0.0: 2.0, 25.0: 3.0, 50.0: 3.0, 100.0: 1.0}

@@ -103,10 +103,17 @@ def refit_pooled(
     """Fit one ``decision`` head on every round's labels of ``runs`` (their checkpoints; the
     runs' layouts are disjoint when their seeds differ), choose the margin on the validation
     episodes and play the test episodes 0..``episodes``-1 against greedy on the same episodes.
-    Returns the rows and layouts pooled, the fit's (train, held-out) MSE, the validation ratio
-    per margin, the margin, and the test's mean of per-episode ratios (with its interval over
+    Returns the rows and layouts pooled, the fit's (train, held-out) MSE, the validation mean
+    E^effi per margin, the margin (:func:`rldc.learners.expert.choose_margin`, the learner's own
+    choice), and the test's mean of per-episode ratios (with its interval over
     episodes), ratio of means, and the test values (bit/J)."""
-    from rldc.learners.expert import ExpertConfig, fit_heads, learned_sources, make_policy
+    from rldc.learners.expert import (
+        ExpertConfig,
+        choose_margin,
+        fit_heads,
+        learned_sources,
+        make_policy,
+    )
     from rldc.run import seeds as S
     from rldc.run.checkpoint import load_checkpoint
     from rldc.run.config import scenario_from_cfg
@@ -137,10 +144,9 @@ def refit_pooled(
         pol = make_policy(sim, h, sources, m, rng)
         return np.asarray(evaluate(sim, pol, n, {"rules": rng}, first))
 
-    val_greedy = play({}, 0.0, validation_episodes, validation_first)
-    val = {float(m): float((play(heads, float(m), validation_episodes, validation_first)
-                            / val_greedy).mean()) for m in margins}  # fmt: skip
-    margin = max(val, key=val.get)
+    margin, val = choose_margin(
+        lambda m: play(heads, m, validation_episodes, validation_first), list(margins)
+    )
     v, g = play(heads, margin, episodes, 0), play({}, 0.0, episodes, 0)
     r = v / g
     return {"runs": len(runs), "rows": int(sum(x[decision]["x"].shape[0] for x in rows)),

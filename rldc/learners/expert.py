@@ -43,7 +43,10 @@ import numpy as np
 from rldc.algos.labels import ShardJob, collect_shard, join_rows
 from rldc.learners.base import LearnerConfig, TrainerError, _bad, _int_at_least, _one_of, _real
 
-__all__ = ["ExpertConfig", "ExpertTrainer", "LABELS", "TEACHERS", "load_labels", "save_labels"]
+__all__ = [
+    "ExpertConfig", "ExpertTrainer", "LABELS", "TEACHERS", "choose_margin", "load_labels",
+    "save_labels",
+]  # fmt: skip
 
 #: learner.teacher -> the planner's (popularity, positions) readings (rldc.algos.rollout).
 TEACHERS = {"observed": ("estimated", "cell"), "privileged": ("known", "exact")}
@@ -281,6 +284,18 @@ def save_heads(heads: dict[str, dict], path: Any) -> None:
     os.replace(tmp, path)
 
 
+def choose_margin(
+    play: Any, margins: list[float]
+) -> tuple[float, dict[float, float]]:  # fmt: skip
+    """The acting margin of highest mean E^effi (bit/J) over the validation episodes, where
+    ``play(m)`` returns the episodes' E^effi at margin m (the greedy values they would be
+    divided by are the same for every margin: a mean of ratios could rank otherwise only by
+    weighting episodes unequally). Returns the margin and every margin's mean; ties go to the
+    first margin listed."""
+    val = {float(m): float(np.mean(play(float(m)))) for m in margins}
+    return max(val, key=val.get), val
+
+
 LABELS = "labels.npz"  # the rounds' labels the last fit read (learner=dqfd's demonstrations)
 
 
@@ -470,14 +485,13 @@ class ExpertTrainer:
         if len(cfg.margins) == 1:
             return float(cfg.margins[0])
 
-        def score(m: float) -> float:
+        def play(m: float) -> list[float]:
             rng = self.streams.rules_rng(self.seed)
             pol = make_policy(self.esim, heads, self.sources, m, rng)
             res = ctx.evaluate(pol, {"rules": rng}, cfg.validation_episodes, cfg.validation_first)
-            return float(np.mean([x["ee_mean"] for x in res]))
+            return [x["ee_mean"] for x in res]
 
-        val = {float(m): score(float(m)) for m in cfg.margins}
-        return max(val, key=val.get)
+        return choose_margin(play, cfg.margins)[0]
 
     def _test(self, ctx: Any) -> list[float]:
         if self.c["eval"]["episodes"] < 1:
