@@ -1,8 +1,11 @@
 """Per-seed table of learner=expert runs (rldc.analysis.expert): one row a run, the recipe's mean
-over seeds, and optionally the CSVs of docs/figures (per seed; per round).
+over seeds, and optionally the CSVs of docs/figures (per seed; per round). With --greedy, the
+runs are learner=dqfd runs paired with that algo=greedy run's evaluation episodes.
 
     python scripts/expert_table.py runs/expert/*/ --csv docs/figures/expert_paper.csv \\
         --rounds docs/figures/expert_paper_rounds.csv
+    python scripts/expert_table.py runs/dqfd/*/ --greedy runs/greedy200/*/ \\
+        --csv docs/figures/dqfd_paper.csv
 """
 
 from __future__ import annotations
@@ -10,7 +13,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rldc.analysis.expert import COLUMNS, expert_rows, recipe_line, round_rows, write_csv
+from rldc.analysis.expert import (
+    COLUMNS,
+    DQFD_COLUMNS,
+    dqfd_rows,
+    expert_rows,
+    recipe_line,
+    round_rows,
+    write_csv,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,13 +29,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", help="run directories of learner=expert")
     ap.add_argument("--csv", help="write the per-seed rows here")
     ap.add_argument("--rounds", help="write the rounds' curve here")
+    ap.add_argument("--greedy", help="learner=dqfd runs: the algo=greedy run to pair with")
     args = ap.parse_args(argv)
     try:
-        rows = expert_rows(args.runs)
+        rows = dqfd_rows(args.runs, args.greedy) if args.greedy else expert_rows(args.runs)
     except ValueError as err:
         print(f"expert_table: {err}", file=sys.stderr)
         return 2
-    shown = [c for c in COLUMNS if c != "command"]
+    shown = [c for c in (DQFD_COLUMNS if args.greedy else COLUMNS) if c != "command"]
     print("| " + " | ".join(shown) + " |")
     print("|" + "---|" * len(shown))
     for r in rows:
@@ -33,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     print(recipe_line(rows))
     if args.csv:
         write_csv(rows, args.csv)
-    if args.rounds:
+    if args.rounds and not args.greedy:
         write_csv(round_rows(args.runs), args.rounds)
     return 0
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rldc.analysis.expert import expert_rows, recipe_line, round_rows
+from rldc.analysis.expert import dqfd_rows, expert_rows, recipe_line, round_rows
 
 
 def _run(root: Path, seed: int, ee: list[float], greedy: list[float]) -> Path:
@@ -48,3 +48,24 @@ def test_not_an_expert_run_is_one_line(tmp_path: Path) -> None:
     (tmp_path / "summary.json").write_text(json.dumps({"learner": "dqn"}))
     with pytest.raises(ValueError, match="not an evaluated learner=expert run"):
         expert_rows([tmp_path])
+
+
+def test_dqfd_rows_pair_with_the_greedy_run_by_hand(tmp_path: Path) -> None:
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "summary.json").write_text(json.dumps({"eval_ee": [100.0, 50.0]}))
+    d = tmp_path / "d"
+    d.mkdir()
+    s = {"learner": "dqfd", "seed": 3, "eval_ee": [90.0, 60.0], "train_slots": 800,
+         "wall_s": 12.0, "eval_history": [[0, 150.0, 0], [8, 75.0, 800]], "command": "x",
+         "config": {"learner": {"demo_weight": 1.0}}}  # fmt: skip
+    (d / "summary.json").write_text(json.dumps(s))
+    (r,) = dqfd_rows([d], tmp_path / "g")
+    assert r["ratio"] == pytest.approx(1.05) and r["ratio_of_means"] == pytest.approx(1.0)
+    assert r["start"] == 150.0 and r["start_ratio"] == pytest.approx(2.0)  # 150 / 75
+    assert r["curve"] == "0:2.0000 800:1.0000" and r["better_in"] == 1
+    s["eval_ee"] = [1.0]
+    (d / "summary.json").write_text(json.dumps(s))
+    with pytest.raises(ValueError, match="1 evaluation episodes, the greedy run 2"):
+        dqfd_rows([d], tmp_path / "g")
+    with pytest.raises(ValueError, match="not a learner=dqfd run"):
+        dqfd_rows([tmp_path / "g"], tmp_path / "g")

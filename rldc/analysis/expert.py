@@ -16,8 +16,8 @@ import numpy as np
 from rldc.run.stats import mean_ci
 
 __all__ = [
-    "COLUMNS", "expert_rows", "export_start", "recipe_line", "refit_pooled", "round_rows",
-    "write_csv",
+    "COLUMNS", "DQFD_COLUMNS", "dqfd_rows", "expert_rows", "export_start", "recipe_line",
+    "refit_pooled", "round_rows", "write_csv",
 ]  # fmt: skip
 
 #: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
@@ -178,3 +178,47 @@ def export_start(run: str | Path, out: str | Path) -> Path:
         shutil.rmtree(out)
         raise
     return out
+
+
+#: Per-seed columns of ``learner=dqfd`` runs: ``start`` is the evaluation before any training
+#: (the expert heads' argmax), ``dqfd`` the last; ratios to greedy's values on the same episodes
+#: (``ratio``: mean of per-episode ratios, ``ratio_ci95`` over episodes; ``start_ratio`` of the
+#: means, the step-0 evaluation keeping only its mean); ``curve`` the ratio of means at each
+#: evaluation, ``env-slots:ratio`` joined by spaces.
+DQFD_COLUMNS = ("seed", "demo_weight", "start", "dqfd", "greedy", "start_ratio", "ratio",
+                "ratio_ci95", "ratio_of_means", "better_in", "episodes", "env_slots", "wall_s",
+                "curve", "command")  # fmt: skip
+
+
+def dqfd_rows(runs: Sequence[str | Path], greedy: str | Path) -> list[dict[str, Any]]:
+    """One row per ``learner=dqfd`` run (:data:`DQFD_COLUMNS`), paired with the greedy run
+    ``greedy`` (an ``algo=greedy`` run evaluated on the same episodes: its ``eval_ee``)."""
+    gp = Path(greedy) / "summary.json"
+    if not gp.is_file():
+        raise ValueError(f"{greedy}: no summary.json (the greedy run to pair with)")
+    g = np.asarray(json.loads(gp.read_text())["eval_ee"])
+    rows = []
+    for run in runs:
+        path = Path(run) / "summary.json"
+        if not path.is_file():
+            raise ValueError(f"{run}: no summary.json (not a finished run)")
+        s = json.loads(path.read_text())
+        if s.get("learner") != "dqfd":
+            raise ValueError(f"{run}: not a learner=dqfd run")
+        v = np.asarray(s["eval_ee"])
+        if v.size != g.size:
+            raise ValueError(f"{run}: {v.size} evaluation episodes, the greedy run {g.size}")
+        r = v / g
+        hist = s["eval_history"]
+        rows.append({
+            "seed": s["seed"], "demo_weight": s["config"]["learner"]["demo_weight"],
+            "start": float(hist[0][1]), "dqfd": float(v.mean()), "greedy": float(g.mean()),
+            "start_ratio": float(hist[0][1] / g.mean()), "ratio": float(r.mean()),
+            "ratio_ci95": mean_ci(r.tolist()).ci95 if r.size > 1 else "",
+            "ratio_of_means": float(v.mean() / g.mean()), "better_in": int((v > g).sum()),
+            "episodes": int(v.size), "env_slots": int(s["train_slots"]),
+            "wall_s": float(s["wall_s"]),
+            "curve": " ".join(f"{int(n)}:{m / g.mean():.4f}" for _, m, n in hist),
+            "command": s.get("command", ""),
+        })  # fmt: skip
+    return rows
