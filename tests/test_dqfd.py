@@ -214,3 +214,23 @@ def test_export_start_writes_the_runs_labels(start, tmp_path) -> None:
     assert (out / "heads.pt").read_bytes() == (start / "heads.pt").read_bytes()
     with pytest.raises(ValueError, match="exists"):
         export_start(start, out)
+
+
+def test_a_built_head_starts_as_the_expert_in_both_nets_with_its_settings(start) -> None:
+    """Online and target nets are the expert head's weights; the demonstrations are the labels'
+    planner choices with the configured weight and margin."""
+    from rldc.learners.distilled import load_heads
+    from rldc.model.decisions import decisions_of
+    from rldc.model.scenario import Scenario
+    from rldc.sim.simulator import Simulator
+
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=10)
+    sim = Simulator(sc, batch_size=1, seed=0)
+    cfg = DQfDConfig(hidden=[16, 16], start=str(start), demo_weight=0.3, demo_margin=0.6)
+    learner = DQfDFactory(cfg, lambda d: 0)(decisions_of(sc)["lt"], sim)
+    h, expert = learner.head, load_heads(start)["lt"].net.state_dict()
+    for k, v in expert.items():
+        assert torch.equal(h.net.state_dict()[k], v) and torch.equal(h.target.state_dict()[k], v)
+    assert (h.demo_weight, h.demo_margin) == (0.3, 0.6)
+    x, a, _ = demonstrations(load_labels(start / LABELS)["lt"])
+    assert torch.equal(h._demo["action"], torch.from_numpy(a)) and h._demo["obs"].shape == x.shape
