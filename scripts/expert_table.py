@@ -26,14 +26,18 @@ from rldc.analysis.expert import (
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="run directories of learner=expert")
+    ap.add_argument(
+        "runs", nargs="+", help="run directories of learner=expert (learner=dqfd with --greedy)"
+    )
     ap.add_argument("--csv", help="write the per-seed rows here")
     ap.add_argument("--rounds", help="write the rounds' curve here")
     ap.add_argument("--greedy", help="learner=dqfd runs: the algo=greedy run to pair with")
     args = ap.parse_args(argv)
+    if args.greedy and args.rounds:
+        ap.error("--rounds: learner=expert runs only (not with --greedy)")
     try:
         rows = dqfd_rows(args.runs, args.greedy) if args.greedy else expert_rows(args.runs)
-    except ValueError as err:
+    except (ValueError, KeyError, OSError) as err:
         print(f"expert_table: {err}", file=sys.stderr)
         return 2
     shown = [c for c in (DQFD_COLUMNS if args.greedy else COLUMNS) if c != "command"]
@@ -45,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     print(recipe_line(rows))
     if args.csv:
         write_csv(rows, args.csv)
-    if args.rounds and not args.greedy:
+    if args.rounds:
         write_csv(round_rows(args.runs), args.rounds)
     return 0
 

@@ -234,3 +234,19 @@ def test_a_built_head_starts_as_the_expert_in_both_nets_with_its_settings(start)
     assert (h.demo_weight, h.demo_margin) == (0.3, 0.6)
     x, a, _ = demonstrations(load_labels(start / LABELS)["lt"])
     assert torch.equal(h._demo["action"], torch.from_numpy(a)) and h._demo["obs"].shape == x.shape
+
+
+def test_bad_labels_and_ensembles_are_refused_before_a_run(make_cfg, start, tmp_path) -> None:
+    """A corrupt labels.npz, or an ensemble head, fails validation in one line (nothing run)."""
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(start, bad)
+    (bad / LABELS).write_bytes(b"not a zip")
+    with pytest.raises(ConfigError, match=r"learner\.start=.*not a labels file"):
+        validate(make_cfg(*_over(bad)))
+    heads = torch.load(start / "heads.pt", weights_only=True)
+    heads["lt"]["members"] = [heads["lt"]["net"]]
+    torch.save(heads, bad / "heads.pt")
+    with pytest.raises(ConfigError, match=r"learner\.start=.*an ensemble of 2 networks"):
+        validate(make_cfg(*_over(bad, "learner.demo_weight=0")))

@@ -52,12 +52,14 @@ def test_not_an_expert_run_is_one_line(tmp_path: Path) -> None:
 
 def test_dqfd_rows_pair_with_the_greedy_run_by_hand(tmp_path: Path) -> None:
     (tmp_path / "g").mkdir()
-    (tmp_path / "g" / "summary.json").write_text(json.dumps({"eval_ee": [100.0, 50.0]}))
+    env = {"M": 3}
+    g = {"algo": "greedy", "eval_ee": [100.0, 50.0], "config": {"env": env}}
+    (tmp_path / "g" / "summary.json").write_text(json.dumps(g))
     d = tmp_path / "d"
     d.mkdir()
     s = {"learner": "dqfd", "seed": 3, "eval_ee": [90.0, 60.0], "train_slots": 800,
          "wall_s": 12.0, "eval_history": [[0, 150.0, 0], [8, 75.0, 800]], "command": "x",
-         "config": {"learner": {"demo_weight": 1.0}}}  # fmt: skip
+         "config": {"learner": {"demo_weight": 1.0}, "env": env}}  # fmt: skip
     (d / "summary.json").write_text(json.dumps(s))
     (r,) = dqfd_rows([d], tmp_path / "g")
     assert r["ratio"] == pytest.approx(1.05) and r["ratio_of_means"] == pytest.approx(1.0)
@@ -67,5 +69,11 @@ def test_dqfd_rows_pair_with_the_greedy_run_by_hand(tmp_path: Path) -> None:
     (d / "summary.json").write_text(json.dumps(s))
     with pytest.raises(ValueError, match="1 evaluation episodes, the greedy run 2"):
         dqfd_rows([d], tmp_path / "g")
-    with pytest.raises(ValueError, match="not a learner=dqfd run"):
+    with pytest.raises(ValueError, match="not an evaluated learner=dqfd run"):
         dqfd_rows([tmp_path / "g"], tmp_path / "g")
+    with pytest.raises(ValueError, match="not an evaluated algo=greedy run"):
+        dqfd_rows([d], d)
+    s["eval_ee"], s["config"]["env"] = [90.0, 60.0], {"M": 4}
+    (d / "summary.json").write_text(json.dumps(s))
+    with pytest.raises(ValueError, match="another env than the greedy run's"):
+        dqfd_rows([d], tmp_path / "g")

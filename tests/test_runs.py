@@ -112,9 +112,12 @@ def test_long_names_are_cut_with_a_digest_of_the_whole() -> None:
     long_b = long_a[:-1] + "y"
     a, b = safe_name(long_a), safe_name(long_b)
     assert len(a) == len(b) == NAME_MAX and a != b and a == safe_name(long_a)
-    assert a.startswith("learner.start-runs_x_") and re.fullmatch(r"[A-Za-z0-9._+@~-]+", a)
+    assert a.startswith("learner.start-runs_x_") and re.fullmatch(r"[A-Za-z0-9._+@-]+", a)
     short = "seed=1," * 28  # NAME_MAX characters once made safe: kept whole
     assert safe_name(short) == short.replace("=", "-").replace(",", "-")
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    OverridesParser.create().parse_override(f"train.resume=runs/{a}")  # pastes unquoted
 
 
 # ------------------------------------------------------------------ item 6: signals
@@ -309,3 +312,16 @@ def test_readme_python_example_runs(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
     for _ in range(2):  # a second run of the snippet works too (it overwrites its own run)
         exec(compile(block.group(1), "README.md", "exec"), {})
+
+
+def test_a_setting_added_at_its_old_behaviour_keeps_the_fingerprint() -> None:
+    """A qmix run saved before learner.checkpoint_replay existed resumes: the key at its
+    default leaves the fingerprint as it was, another value changes it."""
+    from rldc.run.rundir import run_meta
+
+    c = complete({"learner": {"kind": "qmix"}})
+    old = {**c, "learner": {k: v for k, v in c["learner"].items() if k != "checkpoint_replay"}}
+    lean = {**c, "learner": {**c["learner"], "checkpoint_replay": False}}
+    assert c["learner"]["checkpoint_replay"] is True
+    fp = [run_meta(x)["fingerprint"] for x in (c, old, lean)]
+    assert fp[0] == fp[1] != fp[2]

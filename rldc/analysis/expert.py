@@ -157,8 +157,8 @@ def refit_pooled(
 
 def export_start(run: str | Path, out: str | Path) -> Path:
     """A ``learner=dqfd`` start directory ``out`` from a ``learner=expert`` run: a copy of its
-    ``heads.pt`` and its checkpoint's labels as ``labels.npz`` (runs written before the expert
-    learner wrote ``labels.npz`` itself). ``out`` must not exist; the run is only read."""
+    ``heads.pt`` and its checkpoint's labels as ``labels.npz`` (for a run without a
+    ``labels.npz``). ``out`` must not exist; the run is only read."""
     import shutil
 
     from rldc.learners.expert import HEADS, LABELS, save_labels
@@ -196,15 +196,20 @@ def dqfd_rows(runs: Sequence[str | Path], greedy: str | Path) -> list[dict[str, 
     gp = Path(greedy) / "summary.json"
     if not gp.is_file():
         raise ValueError(f"{greedy}: no summary.json (the greedy run to pair with)")
-    g = np.asarray(json.loads(gp.read_text())["eval_ee"])
+    gs = json.loads(gp.read_text())
+    if gs.get("algo") != "greedy" or "eval_ee" not in gs:
+        raise ValueError(f"{greedy}: not an evaluated algo=greedy run")
+    g = np.asarray(gs["eval_ee"])
     rows = []
     for run in runs:
         path = Path(run) / "summary.json"
         if not path.is_file():
             raise ValueError(f"{run}: no summary.json (not a finished run)")
         s = json.loads(path.read_text())
-        if s.get("learner") != "dqfd":
-            raise ValueError(f"{run}: not a learner=dqfd run")
+        if s.get("learner") != "dqfd" or not s.get("eval_history"):
+            raise ValueError(f"{run}: not an evaluated learner=dqfd run")
+        if s["config"]["env"] != gs["config"]["env"]:
+            raise ValueError(f"{run}: another env than the greedy run's")
         v = np.asarray(s["eval_ee"])
         if v.size != g.size:
             raise ValueError(f"{run}: {v.size} evaluation episodes, the greedy run {g.size}")

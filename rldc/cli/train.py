@@ -319,7 +319,7 @@ def _sweep_job(cfg: DictConfig, out: Path, task_overrides: list[str]) -> float |
     try:
         c = validate(complete(_plain(cfg)))
         explicit = _explicit_keys(task_overrides) or []
-        if c["learner"]["kind"] == "dqn" and "learner.checkpoint_replay" not in explicit:
+        if c["learner"]["kind"] in ("dqn", "dqfd") and "learner.checkpoint_replay" not in explicit:
             c["learner"]["checkpoint_replay"] = False  # lean checkpoints by default in sweeps
         fp = run_meta(c)["fingerprint"]
         if not c["train"]["overwrite"] and (out / SUMMARY).exists():

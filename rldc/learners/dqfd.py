@@ -83,7 +83,7 @@ class DQfDConfig(DQNConfig):
             _bad("dueling", self.dueling, "false (the expert heads are plain MLPs)")
 
     def heads_factory(self) -> DQfDFactory:
-        return DQfDFactory(self, lambda name: 0, "cpu", demos=False)
+        return DQfDFactory(self, lambda name: 0, "cpu")  # with the labels: checked before a run
 
     def resolved(self) -> dict[str, Any]:
         """``start`` as an absolute path, so that a saved run reads it from anywhere."""
@@ -132,11 +132,16 @@ class DQfDFactory(DQNFactory):
             raise ValueError(f"learner.start={cfg.start!r}: holds no head of {d!r} (it holds "
                              f"{sorted(self.heads)}); set algo.{d} to a rule")  # fmt: skip
         head = self.heads[d]
+        if head.members > 1:
+            raise ValueError(f"learner.start={cfg.start!r}: head {d!r} is an ensemble of "
+                             f"{head.members} networks; a DQN head starts from one "
+                             "(an expert run with learner.members=1)")  # fmt: skip
         n_in = self.encoder(sim).dims[d] + sim.sc.action_counts[d] + 1
         if head.n_in != n_in or head.n_actions != decision.n_actions:
             raise ValueError(f"learner.start={cfg.start!r}: head {d!r} reads {head.n_in} inputs "
-                             f"for {head.n_actions} actions, this scenario {n_in} for "
-                             f"{decision.n_actions}: fitted on another scenario")  # fmt: skip
+                             f"for {head.n_actions} actions, this scenario's features and rule "
+                             f"block {n_in} for {decision.n_actions}: fitted on another "
+                             "scenario, or without the rule block")  # fmt: skip
         widths = [head.net[0].out_features, head.net[2].out_features]
         if list(cfg.hidden) != widths:
             raise ValueError(f"learner.hidden={list(cfg.hidden)!r}: must be the expert heads' "
@@ -148,8 +153,11 @@ class DQfDFactory(DQNFactory):
         h.target.load_state_dict(head.net.state_dict())
         if d in self.labels:
             x, a, m = demonstrations(self.labels[d])
-            h.set_demos(torch.from_numpy(x), torch.from_numpy(a), torch.from_numpy(m),
-                        cfg.demo_weight, cfg.demo_margin)  # fmt: skip
+            try:
+                h.set_demos(torch.from_numpy(x), torch.from_numpy(a), torch.from_numpy(m),
+                            cfg.demo_weight, cfg.demo_margin)  # fmt: skip
+            except ValueError as err:  # labels that do not fit the head: one line, the key
+                raise ValueError(f"learner.start={cfg.start!r}: {d} {err}") from None
         elif self.demos:
             raise ValueError(f"learner.start={cfg.start!r}: its labels hold no {d!r} rows "
                              "(learner.demo_weight=0 for TD alone)")  # fmt: skip

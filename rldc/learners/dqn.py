@@ -532,7 +532,7 @@ class DQNHead:
         q = self.net(b["obs"])
         q_sa = q.gather(1, b["action"].unsqueeze(1)).squeeze(1)
         loss = F.huber_loss(q_sa, y, delta=self.cfg.huber_delta)
-        demo = self.demo_loss() if self._demo is not None else torch.zeros(())
+        demo = self.demo_loss() if self._demo is not None else loss.new_zeros(())
         self.optim.zero_grad(set_to_none=True)
         (loss + self.demo_weight * demo).backward()
         gnorm = torch.nn.utils.clip_grad_norm_(self._online_params, self.cfg.grad_clip)
@@ -600,6 +600,7 @@ class DQNHead:
             "act_rng_device": _gen_kind(self._act_gen),
             "replay": self._replay.state_dict(include_replay),
             "demo_rng": self._demo_gen.get_state().clone(),  # the demonstrations are the caller's
+            "demo_rng_device": _gen_kind(self._demo_gen),
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -639,8 +640,11 @@ class DQNHead:
             self._act_gen.set_state(d["act_rng"])
         else:
             _warn_gen("exploration", d["act_rng_device"], self._act_gen)
-        if "demo_rng" in d and _gen_kind(self._demo_gen) == d["act_rng_device"]:
-            self._demo_gen.set_state(d["demo_rng"])
+        if "demo_rng" in d:  # heads saved before demonstrations existed have none
+            if _gen_kind(self._demo_gen) == d["demo_rng_device"]:
+                self._demo_gen.set_state(d["demo_rng"])
+            else:
+                _warn_gen("demonstration sampling", d["demo_rng_device"], self._demo_gen)
         rep = dict(d["replay"])
         if _gen_kind(self._replay.gen) != rep["rng_device"]:
             _warn_gen("replay sampling", rep["rng_device"], self._replay.gen)

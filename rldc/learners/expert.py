@@ -35,7 +35,9 @@ from __future__ import annotations
 import functools
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -285,7 +287,7 @@ def save_heads(heads: dict[str, dict], path: Any) -> None:
 
 
 def choose_margin(
-    play: Any, margins: list[float]
+    play: Callable[[float], Sequence[float]], margins: Sequence[float]
 ) -> tuple[float, dict[float, float]]:  # fmt: skip
     """The acting margin of highest mean E^effi (bit/J) over the validation episodes, where
     ``play(m)`` returns the episodes' E^effi at margin m (the greedy values they would be
@@ -299,7 +301,7 @@ def choose_margin(
 LABELS = "labels.npz"  # the rounds' labels the last fit read (learner=dqfd's demonstrations)
 
 
-def save_labels(rounds: list[dict[str, dict[str, np.ndarray]]], path: Any) -> None:
+def save_labels(rounds: list[dict[str, dict[str, np.ndarray]]], path: str | Path) -> None:
     """Write the rounds' label rows (per decision, the columns of :data:`rldc.algos.labels.COLS`
     concatenated over the rounds) as a compressed ``labels.npz`` with keys ``<d>/<column>``,
     atomically."""
@@ -307,6 +309,7 @@ def save_labels(rounds: list[dict[str, dict[str, np.ndarray]]], path: Any) -> No
 
     from rldc.algos.labels import COLS
 
+    path = Path(path)
     arrays = {f"{d}/{c}": np.concatenate([r[d][c] for r in rounds])
               for d in (rounds[0] if rounds else {}) for c in COLS}  # fmt: skip
     tmp = path.with_name(f".{path.name}.tmp.npz")
@@ -314,11 +317,9 @@ def save_labels(rounds: list[dict[str, dict[str, np.ndarray]]], path: Any) -> No
     os.replace(tmp, path)
 
 
-def load_labels(path: Any) -> dict[str, dict[str, np.ndarray]]:
+def load_labels(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """The label rows of a ``labels.npz`` (:func:`save_labels`): decision -> column -> array.
     ValueError when the file is missing or not such a file."""
-    from pathlib import Path
-
     from rldc.algos.labels import COLS
 
     p = Path(path)

@@ -322,10 +322,22 @@ def upgrade(c: dict[str, Any]) -> dict[str, Any]:
     return {**c, "learner": lr}
 
 
+#: Settings added to a learner kind after runs of it were saved, with the value those runs
+#: behaved with: left out of fingerprints at that value, so that the saved runs still resume.
+ADDED: dict[tuple[str, str], Any] = {("qmix", "checkpoint_replay"): True}
+
+
 def flat_layout(c: dict[str, Any]) -> dict[str, Any]:
-    """:func:`upgrade` undone: the settings of :data:`MOVED` under their flat keys (the layout
-    run fingerprints are taken in, so that runs saved with the flat keys still resume)."""
+    """:func:`upgrade` undone: the settings of :data:`MOVED` under their flat keys, and those of
+    :data:`ADDED` left out at their old behaviour (the layout run fingerprints are taken in, so
+    that runs saved with the flat keys, or before a setting was added, still resume)."""
     lr = c.get("learner")
+    if isinstance(lr, dict):
+        kind = lr.get("kind")
+        drop = [k for k in lr if (kind, k) in ADDED and lr[k] == ADDED[(kind, k)]]
+        if drop:
+            c = {**c, "learner": {k: v for k, v in lr.items() if k not in drop}}
+            lr = c["learner"]
     if not isinstance(lr, dict) or not isinstance(lr.get("explore"), dict):
         return c
     lr, ex = dict(lr), dict(lr["explore"])
@@ -406,5 +418,5 @@ def safe_name(text: str) -> str:
         import hashlib
 
         digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-        text = f"{text[: NAME_MAX - 13]}~{digest}"
+        text = f"{text[: NAME_MAX - 13]}-{digest}"
     return text

@@ -28,7 +28,7 @@ RESUMABLE_KEYS = (
 # The files a run writes (removed by train.overwrite=true); Hydra's .hydra/ and log are the CLI's.
 RUN_FILES = (CHECKPOINT, CHECKPOINT + ".tmp", SUMMARY, CONFIG, "metrics.csv",
              "events.out.tfevents.*", "eval_*.json", "replay*", "heads.pt",
-             "labels.npz")  # fmt: skip
+             ".heads.pt.tmp", "labels.npz", ".labels.npz.tmp.npz")  # fmt: skip
 
 
 class RunError(RuntimeError):
