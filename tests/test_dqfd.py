@@ -250,3 +250,24 @@ def test_bad_labels_and_ensembles_are_refused_before_a_run(make_cfg, start, tmp_
     torch.save(heads, bad / "heads.pt")
     with pytest.raises(ConfigError, match=r"learner\.start=.*an ensemble of 2 networks"):
         validate(make_cfg(*_over(bad, "learner.demo_weight=0")))
+
+
+def test_off_rule_of_a_flat_head_is_zero_and_plays_greedy(start, tmp_path) -> None:
+    """A head predicting the same gain for every action leaves every tie to greedy's rule: no
+    agent-slot off the rule, and greedy's E^effi on the same episodes (the expert run's own
+    greedy evaluation); the expert's fitted head does leave the rule."""
+    import shutil
+
+    from rldc.analysis.expert import off_rule
+
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    shutil.copyfile(start / "config.json", flat / "config.json")
+    heads = torch.load(start / "heads.pt", weights_only=True)
+    for sd in heads.values():
+        sd["net"] = {k: torch.zeros_like(v) for k, v in sd["net"].items()}
+    torch.save(heads, flat / "heads.pt")
+    own = json.loads((start / "summary.json").read_text())
+    out = off_rule(flat, episodes=2)
+    assert out["off_rule"] == 0.0 and out["ee"] == pytest.approx(np.mean(own["greedy_ee"]))
+    assert off_rule(start, episodes=2)["off_rule"] > 0.0

@@ -228,6 +228,12 @@ class Coordinator:
                 self.plan_changes[d] = self.plan_changes.get(d, 0) + n
         return actions, states
 
+    @property
+    def off_rule(self) -> dict[str, float]:
+        """Anchored acting (``anchor`` > 0): per learned decision, the share of its agents whose
+        action of the last slot is not the guide rule's."""
+        return dict(self._deviate)
+
     def _choose(self, d: str, states: dict, obs: dict, epsilon: float) -> NDArray[np.int64]:
         if self.sources[d] != "learn":
             return RULES[d][self.sources[d]](self.sim, obs, self.rng)

@@ -17,7 +17,7 @@ from rldc.run.stats import mean_ci
 
 __all__ = [
     "COLUMNS", "DQFD_COLUMNS", "dqfd_rows", "expert_rows", "export_start", "recipe_line",
-    "refit_pooled", "round_rows", "write_csv",
+    "off_rule", "refit_pooled", "round_rows", "write_csv",
 ]  # fmt: skip
 
 #: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
@@ -227,3 +227,51 @@ def dqfd_rows(runs: Sequence[str | Path], greedy: str | Path) -> list[dict[str, 
             "command": s.get("command", ""),
         })  # fmt: skip
     return rows
+
+
+#: The slot's quantities :func:`off_rule` reports besides E^effi (``record/...`` means).
+OFF_RULE_RECORD = ("captured", "computed_tasks", "energy_J", "conflicts")
+
+
+def off_rule(
+    policy: str | Path, *, decision: str = "lt", episodes: int = 50, first: int = 0
+) -> dict[str, float]:
+    """Where a head-playing policy leaves greedy's rule, measured on evaluation episodes
+    ``first``..: the share of ``decision``'s agent-slots off greedy's action when the policy
+    plays its heads' argmax (a margin of 1e-9 bit/J: ties go to the rule), with the mean E^effi
+    (bit/J) and the slot's :data:`OFF_RULE_RECORD` means. ``policy`` is a ``learner=dqfd`` run
+    (its trained heads) or a ``learner=expert`` run or start directory (its ``heads.pt``, on
+    the paper's scenario with ``algo=rldc``'s learned decisions)."""
+    from rldc.learners.distilled import load_heads
+    from rldc.learners.expert import learned_sources, make_policy
+    from rldc.model.scenario import Scenario
+    from rldc.run import seeds as S
+    from rldc.run.evaluation import evaluate_episodes, load_run, run_config
+    from rldc.run.rundir import CONFIG
+    from rldc.sim.simulator import Simulator
+
+    p = Path(policy)
+    if (p / CONFIG).is_file() and run_config(p)["learner"]["kind"] == "dqfd":
+        run = load_run(p, anchor=1e-9)
+        sim, coord, rngs = run.sim, run.coord, run.rngs
+    else:
+        heads = load_heads(p)
+        c = run_config(p) if (p / CONFIG).is_file() else None
+        from rldc.run.config import scenario_from_cfg
+
+        sc = scenario_from_cfg(c) if c else Scenario()
+        sim = Simulator(sc, batch_size=1, seed=0)
+        rng = S.rules_rng(0)  # re-seeded every evaluation episode: any seed plays the same
+        sources = learned_sources(c["algo"] if c else {}, sorted(heads))
+        coord, rngs = make_policy(sim, heads, sources, 1e-9, rng), {"rules": rng}
+    shares: list[float] = []
+
+    def on_record(_: Any) -> None:
+        shares.append(coord.off_rule[decision])
+
+    res = evaluate_episodes(sim, coord, episodes, rngs, first, on_record=on_record)
+    out = {"off_rule": float(np.mean(shares)),
+           "ee": float(np.mean([r["ee_mean"] for r in res]))}  # fmt: skip
+    for k in OFF_RULE_RECORD:
+        out[k] = float(np.mean([r["record"][f"record/{k}"] for r in res]))
+    return out

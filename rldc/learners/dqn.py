@@ -641,10 +641,11 @@ class DQNHead:
         else:
             _warn_gen("exploration", d["act_rng_device"], self._act_gen)
         if "demo_rng" in d:  # heads saved before demonstrations existed have none
-            if _gen_kind(self._demo_gen) == d["demo_rng_device"]:
+            kind = d.get("demo_rng_device", d["act_rng_device"])  # one device for both
+            if _gen_kind(self._demo_gen) == kind:
                 self._demo_gen.set_state(d["demo_rng"])
             else:
-                _warn_gen("demonstration sampling", d["demo_rng_device"], self._demo_gen)
+                _warn_gen("demonstration sampling", kind, self._demo_gen)
         rep = dict(d["replay"])
         if _gen_kind(self._replay.gen) != rep["rng_device"]:
             _warn_gen("replay sampling", rep["rng_device"], self._replay.gen)
