@@ -402,7 +402,9 @@ def complete(cfg: Any) -> dict[str, Any]:
 _UNSAFE = re.compile(r"[^A-Za-z0-9._+@-]")
 
 
-NAME_MAX = 200  # longest directory name made from overrides (chars; names are ASCII)
+# Longest directory name made from overrides (chars; names are ASCII): the file system's 255
+# bytes less a sweep job's "<num>_" prefix; names that fitted before are kept as they were.
+NAME_MAX = 250
 
 
 def safe_name(text: str) -> str:
