@@ -59,7 +59,7 @@ def test_dqfd_rows_pair_with_the_greedy_run_by_hand(tmp_path: Path) -> None:
     d.mkdir()
     s = {"learner": "dqfd", "seed": 3, "eval_ee": [90.0, 60.0], "train_slots": 800,
          "wall_s": 12.0, "eval_history": [[0, 150.0, 0], [8, 75.0, 800]], "command": "x",
-         "config": {"learner": {"demo_weight": 1.0}, "env": env}}  # fmt: skip
+         "config": {"learner": {"demo_weight": 1.0, "lr": 1e-4}, "env": env}}  # fmt: skip
     (d / "summary.json").write_text(json.dumps(s))
     (r,) = dqfd_rows([d], tmp_path / "g")
     assert r["ratio"] == pytest.approx(1.05) and r["ratio_of_means"] == pytest.approx(1.0)

@@ -185,7 +185,7 @@ def export_start(run: str | Path, out: str | Path) -> Path:
 #: (``ratio``: mean of per-episode ratios, ``ratio_ci95`` over episodes; ``start_ratio`` of the
 #: means, the step-0 evaluation keeping only its mean); ``curve`` the ratio of means at each
 #: evaluation, ``env-slots:ratio`` joined by spaces.
-DQFD_COLUMNS = ("seed", "demo_weight", "start", "dqfd", "greedy", "start_ratio", "ratio",
+DQFD_COLUMNS = ("seed", "demo_weight", "lr", "start", "dqfd", "greedy", "start_ratio", "ratio",
                 "ratio_ci95", "ratio_of_means", "better_in", "episodes", "env_slots", "wall_s",
                 "curve", "command")  # fmt: skip
 
@@ -217,6 +217,7 @@ def dqfd_rows(runs: Sequence[str | Path], greedy: str | Path) -> list[dict[str, 
         hist = s["eval_history"]
         rows.append({
             "seed": s["seed"], "demo_weight": s["config"]["learner"]["demo_weight"],
+            "lr": s["config"]["learner"]["lr"],
             "start": float(hist[0][1]), "dqfd": float(v.mean()), "greedy": float(g.mean()),
             "start_ratio": float(hist[0][1] / g.mean()), "ratio": float(r.mean()),
             "ratio_ci95": mean_ci(r.tolist()).ci95 if r.size > 1 else "",
