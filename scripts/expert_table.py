@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--rounds: learner=expert runs only (not with --greedy)")
     try:
         rows = dqfd_rows(args.runs, args.greedy) if args.greedy else expert_rows(args.runs)
+        rows.sort(key=lambda r: (r.get("demo_weight", 0), r.get("lr", 0), r["seed"]))
     except (ValueError, KeyError, OSError) as err:
         print(f"expert_table: {err}", file=sys.stderr)
         return 2
@@ -46,7 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c])
                                 for c in shown) + " |")  # fmt: skip
-    print(recipe_line(rows))
+    arms = sorted({(r["demo_weight"], r["lr"]) for r in rows}) if args.greedy else [None]
+    for arm in arms:  # learner=dqfd: one line per (demo_weight, lr)
+        part = [r for r in rows if arm is None or (r["demo_weight"], r["lr"]) == arm]
+        head = "" if arm is None else f"demo_weight={arm[0]:g} lr={arm[1]:g}: "
+        print(head + recipe_line(part))
     if args.csv:
         write_csv(rows, args.csv)
     if args.rounds:
