@@ -28,11 +28,24 @@ COLUMNS = ("seed", "expert", "greedy", "ratio", "ratio_ci95", "ratio_of_means", 
            "command")  # fmt: skip
 
 
-def _summary(run: Path) -> dict[str, Any]:
+def _read(run: str | Path, what: str = "not a finished run") -> dict[str, Any]:
+    """A run's summary.json; ValueError naming the run (and ``what`` it then is not)."""
     path = Path(run) / "summary.json"
     if not path.is_file():
-        raise ValueError(f"{run}: no summary.json (not a finished run)")
-    s = json.loads(path.read_text())
+        raise ValueError(f"{run}: no summary.json ({what})")
+    return json.loads(path.read_text())
+
+
+def _rounds(run: str | Path) -> list[dict[str, dict[str, np.ndarray]]]:
+    """The label rows of every round in a ``learner=expert`` run's checkpoint."""
+    from rldc.run.checkpoint import load_checkpoint
+    from rldc.run.rundir import CHECKPOINT
+
+    return load_checkpoint(Path(run) / CHECKPOINT)[1]["expert"]["rounds"]
+
+
+def _summary(run: Path) -> dict[str, Any]:
+    s = _read(run)
     if s.get("learner") != "expert" or "greedy_ee" not in s:
         raise ValueError(f"{run}: not an evaluated learner=expert run")
     return s
@@ -115,10 +128,8 @@ def refit_pooled(
         make_policy,
     )
     from rldc.run import seeds as S
-    from rldc.run.checkpoint import load_checkpoint
     from rldc.run.config import scenario_from_cfg
     from rldc.run.evaluation import evaluate, run_config
-    from rldc.run.rundir import CHECKPOINT
     from rldc.sim.simulator import Simulator
 
     if not runs:
@@ -128,11 +139,11 @@ def refit_pooled(
         raise ValueError("refit_pooled: the runs' env or algo differ; pool runs of one system")
     rows, layouts = [], 0
     for run, c in zip(runs, configs, strict=True):
-        state = load_checkpoint(Path(run) / CHECKPOINT)[1]["expert"]
-        if decision not in (state["rounds"][0] if state["rounds"] else {}):
+        rounds = _rounds(run)
+        if decision not in (rounds[0] if rounds else {}):
             raise ValueError(f"{run}: no {decision} labels (learner.decisions of the run)")
-        rows += [{decision: r[decision]} for r in state["rounds"]]
-        layouts += c["learner"]["layouts"] * len(state["rounds"])
+        rows += [{decision: r[decision]} for r in rounds]
+        layouts += c["learner"]["layouts"] * len(rounds)
     cfg = ExpertConfig(decisions=[decision], members=members, hidden=hidden, epochs=epochs)
     cfg.validate()
     heads, mse = fit_heads(rows, [decision], cfg, {decision: seed})
@@ -162,14 +173,12 @@ def export_start(run: str | Path, out: str | Path) -> Path:
     import shutil
 
     from rldc.learners.expert import HEADS, LABELS, save_labels
-    from rldc.run.checkpoint import load_checkpoint
-    from rldc.run.rundir import CHECKPOINT
 
     run, out = Path(run), Path(out)
     _summary(run)
     if out.exists():
         raise ValueError(f"{out}: exists (a start directory is written once)")
-    rounds = load_checkpoint(run / CHECKPOINT)[1]["expert"]["rounds"]
+    rounds = _rounds(run)
     out.mkdir(parents=True)
     try:
         shutil.copyfile(run / HEADS, out / HEADS)
@@ -193,19 +202,13 @@ DQFD_COLUMNS = ("seed", "demo_weight", "lr", "start", "dqfd", "greedy", "start_r
 def dqfd_rows(runs: Sequence[str | Path], greedy: str | Path) -> list[dict[str, Any]]:
     """One row per ``learner=dqfd`` run (:data:`DQFD_COLUMNS`), paired with the greedy run
     ``greedy`` (an ``algo=greedy`` run evaluated on the same episodes: its ``eval_ee``)."""
-    gp = Path(greedy) / "summary.json"
-    if not gp.is_file():
-        raise ValueError(f"{greedy}: no summary.json (the greedy run to pair with)")
-    gs = json.loads(gp.read_text())
+    gs = _read(greedy, "the greedy run to pair with")
     if gs.get("algo") != "greedy" or "eval_ee" not in gs:
         raise ValueError(f"{greedy}: not an evaluated algo=greedy run")
     g = np.asarray(gs["eval_ee"])
     rows = []
     for run in runs:
-        path = Path(run) / "summary.json"
-        if not path.is_file():
-            raise ValueError(f"{run}: no summary.json (not a finished run)")
-        s = json.loads(path.read_text())
+        s = _read(run)
         if s.get("learner") != "dqfd" or not s.get("eval_history"):
             raise ValueError(f"{run}: not an evaluated learner=dqfd run")
         if s["config"]["env"] != gs["config"]["env"]:
@@ -247,19 +250,18 @@ def off_rule(
     from rldc.learners.expert import learned_sources, make_policy
     from rldc.model.scenario import Scenario
     from rldc.run import seeds as S
+    from rldc.run.config import scenario_from_cfg
     from rldc.run.evaluation import evaluate_episodes, load_run, run_config
     from rldc.run.rundir import CONFIG
     from rldc.sim.simulator import Simulator
 
     p = Path(policy)
-    if (p / CONFIG).is_file() and run_config(p)["learner"]["kind"] == "dqfd":
+    c = run_config(p) if (p / CONFIG).is_file() else None
+    if c and c["learner"]["kind"] == "dqfd":
         run = load_run(p, anchor=1e-9)
         sim, coord, rngs = run.sim, run.coord, run.rngs
     else:
         heads = load_heads(p)
-        c = run_config(p) if (p / CONFIG).is_file() else None
-        from rldc.run.config import scenario_from_cfg
-
         sc = scenario_from_cfg(c) if c else Scenario()
         sim = Simulator(sc, batch_size=1, seed=0)
         rng = S.rules_rng(0)  # re-seeded every evaluation episode: any seed plays the same
