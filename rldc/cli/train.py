@@ -312,6 +312,8 @@ def _shown(path: Path) -> str:
 def _sweep_job(cfg: DictConfig, out: Path, task_overrides: list[str]) -> float | None:
     """One sweep job: skipped when finished, resumed when a checkpoint is there, else fresh; a
     failure is logged and written to ``failed.txt`` without stopping the other jobs."""
+    from rldc.learners.config import learner_config
+    from rldc.learners.deep import DQNConfig
     from rldc.run.config import complete, validate
     from rldc.run.experiment import CHECKPOINT, SUMMARY, run_meta, train
 
@@ -319,7 +321,8 @@ def _sweep_job(cfg: DictConfig, out: Path, task_overrides: list[str]) -> float |
     try:
         c = validate(complete(_plain(cfg)))
         explicit = _explicit_keys(task_overrides) or []
-        if c["learner"]["kind"] in ("dqn", "dqfd") and "learner.checkpoint_replay" not in explicit:
+        dqn = isinstance(learner_config(c["learner"]), DQNConfig)  # dqn and what builds on it
+        if dqn and "learner.checkpoint_replay" not in explicit:
             c["learner"]["checkpoint_replay"] = False  # lean checkpoints by default in sweeps
         fp = run_meta(c)["fingerprint"]
         if not c["train"]["overwrite"] and (out / SUMMARY).exists():
