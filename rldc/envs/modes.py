@@ -58,6 +58,9 @@ OBS_MODES = ("printed", "features")
 REWARD_MODES = ("team", "decisions")
 ACTION_LAYOUTS = ("flat", "factored")
 INVALID_MODES = ("refuse", "raise")
+#: when the followers decide: with their leaders ("simultaneous", one env step a slot) or after
+#: them, seeing the leaders' moves of the slot ("leaders_first", Algorithm 1's order: two steps)
+ORDERS = ("simultaneous", "leaders_first")
 
 #: rewards group -> per-decision reward modes: the groups of ``rldc.model.rewards.GROUPS`` (the one
 #: place a group is looked up; a group added there is a face option here).
@@ -162,12 +165,16 @@ def check_valid(
     actions: dict[str, NDArray],
     leader_names: list[str] | None = None,
     follower_names: list[str] | None = None,
+    roles: tuple[str, ...] = ("leader", "follower"),
 ) -> None:
-    """Raise ``InvalidActionError`` for the first agent whose decisions are masked."""
+    """Raise ``InvalidActionError`` for the first agent whose decisions are masked (of the
+    ``roles`` given: ``actions`` needs only their decisions)."""
     for keys, fn, names, kind in (
         (LEADER_DECISIONS, invalid_leaders, leader_names, "leader"),
         (FOLLOWER_DECISIONS, invalid_followers, follower_names, "follower"),
     ):
+        if kind not in roles:
+            continue
         bad = fn(obs, actions)
         if bad.any():
             b, i = (int(x[0]) for x in np.nonzero(bad))

@@ -38,6 +38,18 @@ per-entry upper bounds in the ``Bounded`` specs); in ``features`` mode they give
 block's slice (``FeatureEncoder.layout``). Per-group done entries repeat the root ones for every
 agent, so TorchRL's multi-agent losses find them at ``(g, "done")`` and ``(g, "terminated")``.
 
+``order="leaders_first"`` (features, factored actions, team reward) plays Algorithm 1's order:
+a slot takes two env steps. At the first the leaders act (ER, AP, LT); at the second the
+followers act (DC, FT, TD) on features that see their leaders' moves of the slot (the cells the
+swarms are heading for, the leader's planned move: what the coordinator's followers read), and
+the simulator plays the slot. Each group's observation gains a last entry, 1 when the group acts
+at this step; the other group's masks allow action 0 only (its actions are ignored: a forced
+action carries no policy gradient) and its observation is the slot's. The reward and ``"ee"`` are
+0 after the leaders' step and the slot's after the followers' (``env.steps_per_slot`` is 2; a
+learner discounting per step uses ``sigma ** (1 / steps_per_slot)`` to keep a slot's discount).
+The default ``"simultaneous"`` is one step a slot: a follower decides with its leader, from the
+slot's observation, its planned move "none".
+
 There is no terminal state: an episode is truncated after its T slots (``terminated`` stays
 False). The masks are also written into the action specs (``Categorical.update_mask``) after every
 reset and step, so ``env.rand_step()`` and ``env.rollout()`` without a policy sample valid actions
@@ -59,6 +71,7 @@ from torchrl.envs import EnvBase
 from rldc.envs import modes, spaces
 from rldc.model.decisions import BY_ROLE, FOLLOWER_DECISIONS, LEADER_DECISIONS, ROLES, SPECS
 from rldc.model.scenario import Scenario
+from rldc.sim.plan import leader_next_cell, with_plan
 from rldc.sim.simulator import Simulator
 
 #: The TorchRL groups are the decision roles; per group, its decisions in action order.
@@ -81,6 +94,7 @@ class RLDCTorchEnv(EnvBase):
         invalid: ``"raise"`` (default) or ``"refuse"``.
         rewards: the per-decision rewards group read in ``decisions`` mode (``"paper"``).
         state: also return the root ``"state"`` entry, the global state (module docstring).
+        order: ``"simultaneous"`` (default) or ``"leaders_first"`` (module docstring).
     """
 
     batch_locked = True
@@ -98,6 +112,7 @@ class RLDCTorchEnv(EnvBase):
         invalid: str = "raise",
         rewards: str = "paper",
         state: bool = False,
+        order: str = "simultaneous",
     ):
         if not isinstance(state, bool):
             raise ValueError(f"state={state!r}: must be true or false")
@@ -105,6 +120,19 @@ class RLDCTorchEnv(EnvBase):
         self.obs_mode, self.reward_mode, self.action_layout, self.invalid, self.rewards_group = (
             modes.check_face_options(obs, reward, actions, invalid, rewards)
         )
+        self.order = modes.check_option("order", order, modes.ORDERS)
+        self.staged = order == "leaders_first"
+        if self.staged:
+            for key, value, need in (("obs", obs, "features"), ("actions", actions, "factored"),
+                                     ("reward", reward, "team")):  # fmt: skip
+                if value != need:
+                    raise ValueError(f"{key}={value!r}: must be {need!r} with "
+                                     "order='leaders_first'")  # fmt: skip
+        #: env steps a slot takes (2 with order="leaders_first": leaders, then followers)
+        self.steps_per_slot = 2 if self.staged else 1
+        self._stage = 0  # leaders_first: 0 = the leaders act next, 1 = the followers
+        self._held: dict[str, np.ndarray] = {}  # the leaders' actions of the slot (stage 1)
+        self._lead_x: np.ndarray | None = None  # the slot's leader features (stage 1 repeats)
         self.unbatched = batch_size is None or batch_size == ()
         self.sim = Simulator(scenario, batch_size=1 if self.unbatched else batch_size, seed=seed)
         if seed is not None:  # the first reset() draws the episode Simulator(seed) starts with
@@ -159,7 +187,9 @@ class RLDCTorchEnv(EnvBase):
             enc = self._features.encoder
             self.leader_slices = enc.slices("er")
             self.follower_slices = enc.slices("dc")
-            dims = {"leader": self._features.leader_dim, "follower": self._features.follower_dim}
+            bit = int(self.staged)  # the "acts at this step" entry
+            dims = {"leader": self._features.leader_dim + bit,
+                    "follower": self._features.follower_dim + bit}  # fmt: skip
 
             def obs_spec(g: str):
                 return Unbounded(shape=gshape(g, dims[g]), dtype=torch.float32)
@@ -225,6 +255,8 @@ class RLDCTorchEnv(EnvBase):
 
     def _observations(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """(B, n, F) float32 observation of each group."""
+        if self.staged:
+            return staged_observations(self._features, obs, self._stage, self._lead_x)
         if self._features is not None:
             lead, fol = self._features(obs)
             return {"leader": lead, "follower": fol}
@@ -236,17 +268,24 @@ class RLDCTorchEnv(EnvBase):
             "follower": np.concatenate([fo[k] for k in FOLLOWER_DECISIONS], axis=-1, dtype=f32),
         }
 
-    def _output(self, obs: dict[str, np.ndarray], record: dict | None) -> TensorDict:
-        """Observations, masks, done flags (and rewards when ``record`` is given) of one
-        transition. Also writes the new masks into the action specs so that ``rand_action``
-        stays valid."""
+    def _output(self, obs: dict[str, np.ndarray], record: dict | None,
+                half: bool = False) -> TensorDict:  # fmt: skip
+        """Observations, masks, done flags (and rewards when ``record`` is given, 0 when
+        ``half``: the leaders' step of a leaders_first slot) of one transition. Also writes the
+        new masks into the action specs so that ``rand_action`` stays valid."""
         lead, n_g = self._lead, self.n_agents
         observations = self._observations(obs)
+        if self.staged:
+            self._lead_x = observations.pop("lead_x")
         aspec = self.input_spec["full_action_spec"]
         trunc = self._to_torch(np.full((1, 1), self.sim.done))
+        if half:
+            self._last_ee = np.zeros((self.sim.B, 1), np.float32)
+            record = {}
         ee_np = np.zeros((1, 1), np.float32) if record is None else self._last_ee
         if not self.unbatched:
             ee_np = np.broadcast_to(ee_np, (self.sim.B, 1)) if record is None else ee_np
+        idle = None if not self.staged else GROUPS[1 - self._stage]  # masks: action 0 only
         ee_t = self._to_torch(ee_np)
         if not self.unbatched:
             trunc = trunc.expand(*lead, 1).clone()
@@ -266,7 +305,8 @@ class RLDCTorchEnv(EnvBase):
                 aspec[g, "action"].update_mask(mask)
             else:
                 for d in DECISIONS[g]:
-                    mask = self._to_torch(obs[SPECS[d].mask_key])
+                    m = obs[SPECS[d].mask_key]
+                    mask = self._to_torch(m if g != idle else _only_first(m))
                     out[d] = TensorDict({"action_mask": mask}, batch_size=gs)
                     aspec[g, d, "action"].update_mask(mask)
             if record is not None:
@@ -301,8 +341,11 @@ class RLDCTorchEnv(EnvBase):
             batch_size=lead,
         )
 
-    def _decisions(self, tensordict: TensorDictBase) -> dict[str, np.ndarray]:
-        """The six decisions as (B, M) / (B, N) int64 arrays from the action entries."""
+    def _decisions(
+        self, tensordict: TensorDictBase, groups: tuple[str, ...] = GROUPS
+    ) -> dict[str, np.ndarray]:
+        """The six decisions (of ``groups``) as (B, M) / (B, N) int64 arrays from the action
+        entries."""
         B, M, N = self.sim.B, self.sim.M, self.sim.N
 
         def get(key, n):
@@ -319,7 +362,7 @@ class RLDCTorchEnv(EnvBase):
                 **spaces.decode_follower(a_F, self.n_choices["ft"]),
             }
         out = {}
-        for g in GROUPS:
+        for g in groups:
             for d in DECISIONS[g]:
                 out[d] = get((g, d, "action"), self.n_agents[g])
         return out
@@ -353,6 +396,7 @@ class RLDCTorchEnv(EnvBase):
         self._last_ee = np.zeros((self.sim.B, 1), np.float32)
         if self._decision_rewards is not None:
             self._decision_rewards.reset()
+        self._stage, self._held = 0, {}
         self._obs = self.sim.reset()
         return self._output(self._obs, record=None)
 
@@ -362,9 +406,22 @@ class RLDCTorchEnv(EnvBase):
             raise RuntimeError(
                 f"the episode's T={self.sim.sc.T} slots are played: call reset() before step()"
             )
-        actions = self._decisions(tensordict)
-        if self.invalid == "raise":
-            modes.check_valid(self._obs, actions)
+        if self.staged and self._stage == 0:  # the leaders act; the followers will see it
+            self._held = self._decisions(tensordict, ("leader",))
+            if self.invalid == "raise":
+                modes.check_valid(self._obs, self._held, roles=("leader",))
+            self._stage = 1
+            pobs = planned_observation(self.sim, self._obs, self._held["er"], self._held["lt"])
+            return self._output(pobs, record=None, half=True)
+        if self.staged:
+            actions = {**self._held, **self._decisions(tensordict, ("follower",))}
+            if self.invalid == "raise":
+                modes.check_valid(self._obs, actions, roles=("follower",))
+            self._stage, self._held = 0, {}
+        else:
+            actions = self._decisions(tensordict)
+            if self.invalid == "raise":
+                modes.check_valid(self._obs, actions)
         record = self.sim.step(actions)
         self._last_ee = record["ee"].reshape(self.sim.B, 1).astype(np.float32)
         self._obs = self.sim.observe()
@@ -383,6 +440,43 @@ class RLDCTorchEnv(EnvBase):
 
 
 _DONE = ("done", "terminated", "truncated")
+
+
+def _only_first(mask: np.ndarray) -> np.ndarray:
+    """A mask of the same shape allowing action 0 only (a group that does not act this step)."""
+    out = np.zeros_like(mask)
+    out[..., 0] = True
+    return out
+
+
+def planned_observation(
+    sim: Simulator, obs: dict[str, np.ndarray], er: np.ndarray, lt: np.ndarray
+) -> dict[str, np.ndarray]:  # fmt: skip
+    """``obs`` with the leaders' moves of the slot (``leader_next_cell``) as their ER and LT
+    decisions (B, M) say: what the followers read (Algorithm 1, as the coordinator does)."""
+    side = sim.Gc if sim.sc.flat else sim.sc.G
+    return with_plan(obs, leader_next_cell(obs, er, lt, side))
+
+
+def staged_observations(
+    features: modes.Features, obs: dict[str, np.ndarray], stage: int,
+    lead_x: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:  # fmt: skip
+    """The leaders_first observations (B, n, F + 1) of each group at ``stage`` (0: the leaders
+    act, on the slot's features; 1: the followers act, on features of ``obs`` with its
+    ``leader_next_cell``, the leaders repeating ``lead_x``, their stage-0 features), the last
+    entry 1 for the group that acts. Also returns ``"lead_x"`` (the leaders' features)."""
+    if stage == 0:
+        lead, fol = features(obs)
+    else:
+        lead, fol = lead_x, features.encoder(obs, role="follower")["dc"]
+    B, M, N = lead.shape[0], lead.shape[1], fol.shape[1]
+    f32 = np.float32
+    return {
+        "leader": np.concatenate([lead, np.full((B, M, 1), 1 - stage, f32)], -1, dtype=f32),
+        "follower": np.concatenate([fol, np.full((B, N, 1), stage, f32)], -1, dtype=f32),
+        "lead_x": lead,
+    }
 
 
 def _slices(sizes: dict[str, int]) -> dict[str, slice]:

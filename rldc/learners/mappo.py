@@ -27,9 +27,11 @@ from rldc.learners.torchrl_parts import (
     check_acting,
     check_face_run,
     check_hidden,
+    check_order,
     head_mlp,
     heads,
     require_state,
+    step_discount,
     total_params,
 )
 
@@ -60,6 +62,9 @@ class MAPPOConfig(LearnerConfig):
     # Rewards (bit/J) are multiplied by this: greedy's ~900 bit/J give returns of ~9 at
     # sigma = 0.9, so the critics' loss does not dominate the one clip of all the gradients.
     reward_scale: float = 0.001
+    # when the followers decide: with their leaders, or after them seeing their moves (two env
+    # steps a slot; rldc.envs.torchrl); minibatch then counts env steps
+    order: str = "simultaneous"
 
     def validate(self) -> None:
         super().validate()
@@ -75,6 +80,7 @@ class MAPPOConfig(LearnerConfig):
         _real("critic_coef", self.critic_coef, lambda v: v > 0.0, "> 0")
         _real("grad_clip", self.grad_clip, lambda v: v > 0, "> 0 (inf: no clipping)", inf=True)
         _real("reward_scale", self.reward_scale, lambda v: v > 0, "> 0")
+        check_order(self.order)
 
     def check_run(self, c: dict[str, Any]) -> None:
         check_face_run(c, self.kind, self.rollout_episodes)
@@ -159,7 +165,9 @@ def build_mappo(env: Any, cfg: MAPPOConfig) -> tuple[Any, dict, dict, dict, dict
             critics[g] = TensorDictModule(head_mlp(env, g, 1, cfg.hidden),
                                           in_keys=[(g, "observation")],
                                           out_keys=[(g, "state_value")])  # fmt: skip
-        gae[g] = group_gae(critics[g], g, cfg.sigma, cfg.gae_lambda)
+        # per env step, so that a slot's discount and trace decay stay sigma and gae_lambda
+        gae[g] = group_gae(critics[g], g, step_discount(cfg.sigma, env),
+                           step_discount(cfg.gae_lambda, env))  # fmt: skip
     losses = {}
     first = {g: next(d for gg, d in hs if gg == g) for g in groups}
     for (g, d), actor in zip(hs, actors, strict=True):

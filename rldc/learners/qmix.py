@@ -36,9 +36,11 @@ from rldc.learners.torchrl_parts import (
     check_acting,
     check_face_run,
     check_hidden,
+    check_order,
     head_mlp,
     heads,
     require_state,
+    step_discount,
     td_from_state,
     td_state,
     total_params,
@@ -73,6 +75,9 @@ class QMIXConfig(LearnerConfig):
     # false: lean checkpoints (the nets and optimiser only: a resume restarts the replay empty,
     # so it is not the uninterrupted run); the default 20,000-slot replay is ~840 MB at Table I
     checkpoint_replay: bool = True
+    # when the followers decide: with their leaders, or after them seeing their moves (two env
+    # steps a slot, each a replay row; rldc.envs.torchrl)
+    order: str = "simultaneous"
 
     def validate(self) -> None:
         super().validate()
@@ -92,6 +97,7 @@ class QMIXConfig(LearnerConfig):
         _real("grad_clip", self.grad_clip, lambda v: v > 0, "> 0 (inf: no clipping)", inf=True)
         _real("reward_scale", self.reward_scale, lambda v: v > 0, "> 0")
         _bool("checkpoint_replay", self.checkpoint_replay)
+        check_order(self.order)
 
     def check_run(self, c: dict[str, Any]) -> None:
         check_face_run(c, self.kind, self.rollout_episodes)
@@ -186,7 +192,7 @@ def build_qmix(env: Any, cfg: QMIXConfig) -> tuple[Any, list, dict, Any, Any, An
     loss.set_keys(action_value=(AGENTS, "action_value"),
                   local_value=(AGENTS, "chosen_action_value"),
                   global_value="chosen_action_value", action=(AGENTS, "action"))  # fmt: skip
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.sigma)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=step_discount(cfg.sigma, env))
     return policy, explore, nets, local, mixer, loss
 
 
@@ -287,7 +293,7 @@ class QMIXTrainer(FaceTrainer):
         lr.add(batch)
         steps = 0
         if len(lr.rb) >= self.cfg.warmup:
-            steps = max(1, round(self.cfg.replay_ratio * self.frames / self.cfg.batch_size))
+            steps = max(1, round(self.cfg.replay_ratio * self.steps / self.cfg.batch_size))
         out = lr.learn(steps)
         out["charts/epsilon"] = self.epsilon(unit)
         out["replay/qmix"] = float(len(lr.rb))

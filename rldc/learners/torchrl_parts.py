@@ -10,9 +10,13 @@ rollout starts at a reset, so a rollout is whole episodes). Unit u's first episo
 (the policy's samples, minibatches, replay sampling) from a generator seeded by ``(seed, u)``:
 a run resumed after any unit replays exactly the run it continues.
 
-The learned policy acts like the face's agents: leaders and followers decide at once from the
-slot's observation (the face's features; a follower does not see its leader's move of the slot,
-unlike the coordinator's followers), each decision by its head's argmax over the valid actions.
+The learned policy acts like the face's agents, each decision by its head's argmax over the
+valid actions. With ``learner.order=simultaneous`` (the default) leaders and followers decide at
+once from the slot's observation (a follower does not see its leader's move of the slot, unlike
+the coordinator's followers); with ``leaders_first`` the face takes two steps a slot and the
+followers decide after their leaders, seeing their moves (``RLDCTorchEnv(order=...)``): a unit's
+rollout then has twice the env steps of its env-slots, and the learners discount per step by
+``sigma ** (1 / 2)`` (a slot's discount stays ``sigma``).
 """
 
 from __future__ import annotations
@@ -32,8 +36,8 @@ if TYPE_CHECKING:  # torch is imported where it is used: the registry reads the 
     from rldc.envs.torchrl import RLDCTorchEnv
 
 __all__ = [
-    "FaceTrainer", "HeadsPolicy", "check_face_run", "check_hidden", "head_mlp", "heads",
-    "make_collector", "make_face", "require_state",
+    "FaceTrainer", "HeadsPolicy", "check_face_run", "check_hidden", "check_order", "head_mlp",
+    "heads", "make_collector", "make_face", "require_state", "step_discount",
 ]  # fmt: skip
 
 # Tags (the project's families: charts/, losses/, eval/).
@@ -53,14 +57,28 @@ def heads(env: Any) -> list[tuple[str, str]]:
     return [(k[0], k[1]) for k in keys if len(k) == 3 and k[2] == "action"]
 
 
-def make_face(scenario: Any, batch_envs: int, seed: int, state: bool) -> RLDCTorchEnv:
+def make_face(scenario: Any, batch_envs: int, seed: int, state: bool,
+              order: str = "simultaneous") -> RLDCTorchEnv:  # fmt: skip
     """The face the learners train on: features, team reward, factored masked actions."""
     from rldc.envs.torchrl import RLDCTorchEnv
 
     return RLDCTorchEnv(
         scenario, batch_size=batch_envs, seed=seed, obs="features", reward="team",
-        actions="factored", invalid="raise", state=state,
+        actions="factored", invalid="raise", state=state, order=order,
     )  # fmt: skip
+
+
+def check_order(order: Any) -> None:
+    """``learner.order``: when the followers decide (``rldc.envs.modes.ORDERS``)."""
+    from rldc.envs.modes import ORDERS
+
+    if order not in ORDERS:
+        _bad("order", order, f"one of {list(ORDERS)}")
+
+
+def step_discount(sigma: float, env: Any) -> float:
+    """The per-step discount that keeps ``sigma`` a slot's on ``env`` (``steps_per_slot``)."""
+    return float(sigma ** (1.0 / getattr(env, "steps_per_slot", 1)))
 
 
 def require_state(env: Any, key: str, value: str, instead: str) -> None:
@@ -112,7 +130,8 @@ def head_mlp(env: Any, group: str, n_out: int, hidden: list[int]) -> nn.Module:
 
 
 def make_collector(env: Any, policy: Any, frames: int) -> Any:
-    """A ``Collector`` of ``frames`` env-slots per ``rollout()``, each rollout from a reset."""
+    """A ``Collector`` of ``frames`` env steps per ``rollout()`` (over the batch: env-slots times
+    ``env.steps_per_slot``), each rollout from a reset."""
     from torchrl.collectors import Collector
 
     return Collector(env, policy, frames_per_batch=frames, total_frames=-1,
@@ -132,17 +151,18 @@ class HeadsPolicy:
 
     anchor = 0.0  # no residual acting (rldc-eval reports the margin a policy acted with)
 
-    def __init__(self, sim: Any, nets: dict[tuple[str, str], nn.Module], device: str) -> None:
+    def __init__(self, sim: Any, nets: dict[tuple[str, str], nn.Module], device: str,
+                 order: str = "simultaneous") -> None:  # fmt: skip
         from rldc.envs.modes import Features
         from rldc.model.decisions import SPECS
 
-        self.sim, self.nets, self.device = sim, nets, device
+        self.sim, self.nets, self.device, self.order = sim, nets, device, order
         self.features = Features(sim)
         self._mask = {d: SPECS[d].mask_key for _, d in nets}
         self.learners: dict[str, Any] = {}
 
     def on(self, sim: Any) -> HeadsPolicy:
-        return HeadsPolicy(sim, self.nets, self.device)
+        return HeadsPolicy(sim, self.nets, self.device, self.order)
 
     def reset(self) -> None:
         pass
@@ -155,15 +175,28 @@ class HeadsPolicy:
             return self._act(obs), {}
 
     def _act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self.order == "simultaneous":
+            lead, fol = self.features(obs)
+            return self._heads(obs, {"leader": lead, "follower": fol}, GROUPS)
+        from rldc.envs.torchrl import planned_observation, staged_observations
+
+        x0 = staged_observations(self.features, obs, 0)
+        out = self._heads(obs, x0, ("leader",))
+        pobs = planned_observation(self.sim, obs, out["er"], out["lt"])
+        x1 = staged_observations(self.features, pobs, 1, x0["lead_x"])
+        return {**out, **self._heads(obs, x1, ("follower",))}
+
+    def _heads(self, obs: dict[str, np.ndarray], x: dict[str, np.ndarray],
+               groups: tuple[str, ...]) -> dict[str, np.ndarray]:  # fmt: skip
+        """Each head of ``groups``: the masked argmax of its outputs on its group's ``x``."""
         import torch
 
-        lead, fol = self.features(obs)
-        x = {"leader": torch.as_tensor(lead, device=self.device),
-             "follower": torch.as_tensor(fol, device=self.device)}  # fmt: skip
         out = {}
         for (g, d), net in self.nets.items():
+            if g not in groups:
+                continue
             mask = torch.as_tensor(obs[self._mask[d]], device=self.device)
-            score = net(x[g]).masked_fill(~mask, -torch.inf)
+            score = net(torch.as_tensor(x[g], device=self.device)).masked_fill(~mask, -torch.inf)
             out[d] = score.argmax(-1).cpu().numpy().astype(np.int64)
         return out
 
@@ -198,7 +231,9 @@ class FaceTrainer:
         self.B, self.T, self.k = int(tr["batch_envs"]), int(tr["slots"]), cfg.rollout_episodes
         self.units = int(tr["episodes"]) // self.k
         self.frames = self.k * self.B * self.T  # env-slots per rollout
-        self.env = make_face(scenario, self.B, streams.train_seed(self.seed, 0), state)
+        self.env = make_face(scenario, self.B, streams.train_seed(self.seed, 0), state,
+                             cfg.order)  # fmt: skip
+        self.steps = self.frames * self.env.steps_per_slot  # env steps (batch rows) per rollout
         torch.manual_seed(unit_seed(self.seed, 2**31 - 1))  # the networks' initialisation
         self.state: dict[str, Any] = {
             "episode": 0, "unit": 0, "env_slots": 0, "eval_history": [], "last_eval": [],
@@ -207,7 +242,7 @@ class FaceTrainer:
         self.collector: Any = None
 
     def make_collector(self, policy: Any) -> None:
-        self.collector = make_collector(self.env, policy, self.frames)
+        self.collector = make_collector(self.env, policy, self.steps)
 
     # ------------------------------------------------------------------ to implement
     def nets(self) -> dict[tuple[str, str], nn.Module]:
@@ -249,7 +284,7 @@ class FaceTrainer:
         return bool(every) and _crossed(self.state["episode"], self.k, every)
 
     def policy(self, sim: Any) -> tuple[HeadsPolicy, dict[str, np.random.Generator]]:
-        return HeadsPolicy(sim, self.nets(), self.device), {}
+        return HeadsPolicy(sim, self.nets(), self.device, self.cfg.order), {}
 
     def start(self, ctx: Any, resumed: bool) -> None:
         self.esim = ctx.eval_sim
@@ -276,7 +311,8 @@ class FaceTrainer:
         st["walls"]["update"] += t2 - t1
         st["unit"], st["episode"] = u + 1, (u + 1) * self.k
         st["env_slots"] += self.frames
-        ee = float(batch["next", "ee"].mean())
+        s = self.env.steps_per_slot  # the slots' E^effi: the steps that played a slot
+        ee = float(batch["next", "ee"][..., s - 1 :: s, :].mean())
         scalars.update({EE_EPISODE: ee, SPS: self.frames / (t2 - t0), T_COLLECT: t1 - t0,
                         T_UPDATE: t2 - t1})  # fmt: skip
         ctx.log(self.global_step, scalars)

@@ -324,7 +324,11 @@ def upgrade(c: dict[str, Any]) -> dict[str, Any]:
 
 #: Settings added to a learner kind after runs of it were saved, with the value those runs
 #: behaved with: left out of fingerprints at that value, so that the saved runs still resume.
-ADDED: dict[tuple[str, str], Any] = {("qmix", "checkpoint_replay"): True}
+ADDED: dict[tuple[str, str], Any] = {
+    ("qmix", "checkpoint_replay"): True,
+    ("qmix", "order"): "simultaneous",
+    ("mappo", "order"): "simultaneous",
+}
 
 
 def flat_layout(c: dict[str, Any]) -> dict[str, Any]:
