@@ -183,3 +183,38 @@ def test_old_runs_keep_their_fingerprint_and_a_bad_order_is_one_line(kind: str) 
         validate(complete({"learner": {"kind": kind, "order": "both"}}))
     msg = str(err.value)
     assert "\n" not in msg and msg.startswith("learner.order='both': must be one of")
+
+
+@pytest.mark.parametrize("order", ["simultaneous", "leaders_first"])
+def test_a_rollout_counts_slots_and_reports_the_slots_efficiency(order: str) -> None:
+    """A unit of a leaders_first run is twice the env steps of its env-slots; its budget and
+    its logged E^effi are of the played slots (the followers' steps), not of the half steps."""
+    from rldc.run.config import complete, validate
+    from rldc.run.loop import make_trainer
+
+    c = complete({"env": {"M": 2, "N": 4, "K": 60, "W": 900.0}, "learner": {
+        "kind": "qmix", "mixer": "vdn", "order": order, "hidden": [8], "warmup": 0,
+        "batch_size": 8}, "train": {"slots": 5, "episodes": 2, "batch_envs": 2},
+        "eval": {"episodes": 0}})  # fmt: skip
+    validate(c)
+    tr = make_trainer(c, "cpu")
+    seen, logged = [], []
+    update = tr.update
+    tr.update = lambda batch, u: (seen.append(batch.clone()), update(batch, u))[1]
+
+    class Ctx:
+        def log(self, step, scalars):
+            logged.append(scalars)
+
+    shown = tr.step(Ctx())
+    (batch,) = seen
+    s = 2 if order == "leaders_first" else 1
+    assert batch.shape == (2, 5 * s) and tr.global_step == 2 * 5
+    played = (
+        batch["follower", "observation"][..., 0, -1] == 1
+        if s == 2
+        else torch.ones(2, 5, dtype=bool)
+    )
+    want = float(batch["next", "ee"][played].mean())
+    assert shown["ee"] == pytest.approx(want) and logged[-1]["charts/ee_episode"] == shown["ee"]
+    assert want > 0
