@@ -466,3 +466,57 @@ def test_choose_margin_takes_the_highest_mean_and_the_first_of_ties() -> None:
     values = {0.0: [1.0, 3.0], 25.0: [2.0, 4.0], 50.0: [3.0, 3.0], 100.0: [0.0, 2.0]}
     margin, val = choose_margin(lambda m: values[m], [0, 25, 50, 100])
     assert margin == 25.0 and val == {0.0: 2.0, 25.0: 3.0, 50.0: 3.0, 100.0: 1.0}
+
+
+@pytest.mark.parametrize(
+    ("scores", "kept", "margin"),
+    [
+        # LT pays, FT does not (the rule ties it): FT dropped, the margin chosen again
+        ({("ft", "lt"): 5.0, ("lt",): 5.0, ("ft",): 1.0, (): 0.0}, ["lt"], 20.0),
+        # both pay: both kept, the margin as chosen
+        ({("ft", "lt"): 6.0, ("lt",): 5.0, ("ft",): 4.0, (): 0.0}, ["lt", "ft"], 0.0),
+        # neither beats greedy: no head left, greedy's rules (the margin unused)
+        ({("ft", "lt"): -1.0, ("ft",): -0.5, ("lt",): -2.0, (): 0.0}, [], 0.0),
+    ],
+)  # fmt: skip
+def test_prune_keeps_the_heads_that_pay_on_validation(scores, kept, margin) -> None:
+    """learner.prune: each head in `decisions` order is dropped when the policy without it
+    scores at least as well on the validation episodes; a drop chooses the margin again (here
+    a made-up score: the heads' value from the table, margin 20 best once a head is gone)."""
+    cfg = X.ExpertConfig(decisions=["lt", "ft"], margins=[0.0, 20.0], validation_episodes=2,
+                         prune=True)  # fmt: skip
+    tr = X.ExpertTrainer(cfg, {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, SC, S)
+    tr.esim = Simulator(SC, batch_size=1, seed=0)
+    heads = _heads(tr.esim, ("lt", "ft"))
+    played = {}
+
+    def validate(ctx, h, m):
+        key = tuple(sorted(h))
+        played[key, m] = True
+        bonus = 0.1 if m == 20.0 and len(h) == 1 else 0.0
+        return [scores[key] + bonus] * 2
+
+    tr._validate = validate
+    got, m, flags = tr._prune(None, heads, 0.0)
+    assert sorted(got) == sorted(kept) and m == margin
+    assert flags == {d: d in kept for d in ("lt", "ft")}
+    assert all(got[d] is heads[d] for d in got)
+
+
+def test_a_pruned_run_saves_and_plays_the_heads_it_kept(tmp_path: Path) -> None:
+    import torch
+
+    from rldc.run.experiment import train
+
+    c = json.loads(json.dumps(EXPERT))
+    c["learner"].update(rounds=1, prune=True)
+    c["tensorboard"] = False
+    s = train(c, tmp_path / "run")
+    flags = {d: s["history"][-1][f"{X.T_KEPT}_{d}"] for d in ("lt", "ft")}
+    saved = torch.load(tmp_path / "run" / X.HEADS, weights_only=False)
+    assert sorted(saved) == sorted(d for d, k in flags.items() if k == 1.0)
+    tr = X.ExpertTrainer(X.ExpertConfig(**c["learner"] | {"kind": "expert"}),
+                         {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, SC, S)  # fmt: skip
+    tr.state["heads"], tr.state["margin"] = saved, s["margin"]
+    pol, _ = tr.policy(Simulator(SC, batch_size=1, seed=0))
+    assert sorted(d for d, src in pol.sources.items() if src == "learn") == sorted(saved)

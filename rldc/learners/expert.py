@@ -43,7 +43,15 @@ from typing import Any
 import numpy as np
 
 from rldc.algos.labels import ShardJob, collect_shard, join_rows
-from rldc.learners.base import LearnerConfig, TrainerError, _bad, _int_at_least, _one_of, _real
+from rldc.learners.base import (
+    LearnerConfig,
+    TrainerError,
+    _bad,
+    _bool,
+    _int_at_least,
+    _one_of,
+    _real,
+)
 
 __all__ = [
     "ExpertConfig", "ExpertTrainer", "LABELS", "TEACHERS", "choose_margin", "load_labels",
@@ -62,6 +70,7 @@ T_LABELS = "expert/labelled_slots"  # labelled agent-slots collected in the roun
 T_PLANNER = "expert/planner_slots"  # model slots the planner simulated so far
 T_GAIN = "expert/planner_gain"  # mean best gain over the played action per labelled agent-slot
 T_MARGIN = "expert/margin"
+T_KEPT = "expert/kept"  # + _<d>: 1 if the decision's head was kept by learner.prune, else 0
 T_WALL = "charts/wall_"  # + phase: collect, fit, evaluate (s)
 EVAL_EE = "eval/ee"  # rldc.run.metrics.EVAL_EE (a test holds them equal)
 
@@ -90,6 +99,9 @@ class ExpertConfig(LearnerConfig):
     # acting margins (bit/J over the horizon) to choose from on the validation episodes
     margins: list[float] = field(default_factory=lambda: [0.0, 25.0, 50.0, 100.0])
     validation_episodes: int = 50  # evaluation episodes validation_first.. choose the margin
+    # after the margin: drop each head whose decision plays no better than greedy's rule on the
+    # validation episodes (in `decisions` order; then the margin is chosen again)
+    prune: bool = False
     validation_first: int = 1000
     shard: int = 200  # collection episodes per unit of work (a checkpoint after each)
     workers: int = 1  # collection processes (labels identical for any number)
@@ -117,6 +129,7 @@ class ExpertConfig(LearnerConfig):
             _bad("validation_episodes", self.validation_episodes,
                  ">= 1 when several margins are to be chosen from")  # fmt: skip
         _one_of("teacher", self.teacher, tuple(TEACHERS))
+        _bool("prune", self.prune)
         _one_of("engine", self.engine, ENGINES)
         if self.engine == "ray":
             try:
@@ -464,10 +477,13 @@ class ExpertTrainer:
             best = np.where(m, g, -np.inf).max(axis=-1)  # over greedy's action (0 at it)
             scalars[f"{T_LABELS}_{d}"] = float(m.any(axis=-1).sum())
             scalars[f"{T_GAIN}_{d}"] = float(np.maximum(best, 0.0).mean())
-        st["heads"] = {d: h.state_dict() for d, h in heads.items()}
-        save_heads(st["heads"], ctx.out / HEADS)
         save_labels(st["rounds"], ctx.out / LABELS)
         st["margin"] = self._choose_margin(ctx, heads)
+        if cfg.prune:
+            heads, st["margin"], kept = self._prune(ctx, heads, st["margin"])
+            scalars.update({f"{T_KEPT}_{d}": float(k) for d, k in kept.items()})
+        st["heads"] = {d: h.state_dict() for d, h in heads.items()}
+        save_heads(st["heads"], ctx.out / HEADS)
         values = self._test(ctx)
         st["walls"]["evaluate"] += time.perf_counter() - t1
         scalars.update(self._eval_scalars(values))
@@ -481,18 +497,34 @@ class ExpertTrainer:
         st["history"].append({"round": r + 1, "wall_s": ctx.wall(), **scalars})
         return {"ee": mean, "round": float(r + 1)}
 
+    def _validate(self, ctx: Any, heads: dict[str, Any], m: float) -> list[float]:
+        """E^effi (bit/J) of the policy of ``heads`` at margin ``m`` on the validation episodes."""
+        cfg = self.cfg
+        rng = self.streams.rules_rng(self.seed)
+        pol = make_policy(self.esim, heads, self.sources, m, rng)
+        res = ctx.evaluate(pol, {"rules": rng}, cfg.validation_episodes, cfg.validation_first)
+        return [x["ee_mean"] for x in res]
+
     def _choose_margin(self, ctx: Any, heads: dict[str, Any]) -> float:
         cfg = self.cfg
         if len(cfg.margins) == 1:
             return float(cfg.margins[0])
+        return choose_margin(lambda m: self._validate(ctx, heads, m), cfg.margins)[0]
 
-        def play(m: float) -> list[float]:
-            rng = self.streams.rules_rng(self.seed)
-            pol = make_policy(self.esim, heads, self.sources, m, rng)
-            res = ctx.evaluate(pol, {"rules": rng}, cfg.validation_episodes, cfg.validation_first)
-            return [x["ee_mean"] for x in res]
-
-        return choose_margin(play, cfg.margins)[0]
+    def _prune(self, ctx: Any, heads: dict[str, Any], margin: float
+               ) -> tuple[dict[str, Any], float, dict[str, bool]]:  # fmt: skip
+        """``learner.prune``: the heads kept, the margin (chosen again when one was dropped)
+        and whether each decision's head was kept."""
+        kept = dict(heads)
+        best = float(np.mean(self._validate(ctx, kept, margin)))
+        for d in self.decisions:  # without d's head: d follows greedy's rule
+            trial = {k: h for k, h in kept.items() if k != d}
+            v = float(np.mean(self._validate(ctx, trial, margin)))
+            if v >= best:  # ties to the rule: a head must pay for its place
+                kept, best = trial, v
+        if kept and len(kept) < len(heads):
+            margin = self._choose_margin(ctx, kept)
+        return kept, margin, {d: d in kept for d in self.decisions}
 
     def _test(self, ctx: Any) -> list[float]:
         if self.c["eval"]["episodes"] < 1:

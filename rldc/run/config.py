@@ -328,6 +328,7 @@ ADDED: dict[tuple[str, str], Any] = {
     ("qmix", "checkpoint_replay"): True,
     ("qmix", "order"): "simultaneous",
     ("mappo", "order"): "simultaneous",
+    ("expert", "prune"): False,
 }
 
 
