@@ -26,22 +26,24 @@ KEYS = ("captured", "conflicts")  # per slot, from the slot records (the table's
 class Swapped(HeadsPolicy):
     """The learned heads, with the decisions of ``rules`` played by those rules."""
 
-    def __init__(self, sim, nets, device, rules: dict[str, str], rng, blind=False) -> None:  # noqa: ANN001
-        super().__init__(sim, nets, device)
+    def __init__(self, sim, nets, device, rules: dict[str, str], rng, blind=False,  # noqa: ANN001
+                 order="simultaneous") -> None:  # noqa: ANN001  # fmt: skip
+        super().__init__(sim, nets, device, order)
         self.rules, self.rng, self.blind = rules, rng, blind  # blind: followers' rules unplanned
 
     def on(self, sim):  # noqa: ANN001, ANN201
-        return Swapped(sim, self.nets, self.device, self.rules, self.rng, self.blind)
+        return Swapped(sim, self.nets, self.device, self.rules, self.rng, self.blind, self.order)
 
-    def act(self, obs, epsilon=0.0, guide=0.0):  # noqa: ANN001, ANN201
-        a, _ = super().act(obs)
+    def adjust(self, obs, a, groups):  # noqa: ANN001, ANN201
         side = self.sim.Gc if self.sim.sc.flat else self.sim.sc.G
         for d, rule in self.rules.items():
+            if ("follower" if d in FOLLOWER_DECISIONS else "leader") not in groups:
+                continue
             o = obs
             if d in FOLLOWER_DECISIONS and not self.blind:
                 o = with_plan(obs, leader_next_cell(obs, a["er"], a["lt"], side))
             a[d] = RULES[d][rule](self.sim, o, self.rng)
-        return a, {}
+        return a
 
 
 def main() -> None:
@@ -65,7 +67,8 @@ def main() -> None:
     print("| greedy's rule for | E^effi (bit/J) | ratio to greedy | captured | conflicts |")
     print("|---|---|---|---|---|")
     for name, rules in variants.items():
-        v, (c, k) = play(Swapped(esim, pol.nets, pol.device, rules, rng, "not seeing" in name))
+        v, (c, k) = play(Swapped(esim, pol.nets, pol.device, rules, rng, "not seeing" in name,
+                                 pol.order))  # fmt: skip
         r = v / g
         print(f"| {name} | {v.mean():.1f} ± {ci95(v.tolist()):.1f} | {r.mean():.3f} ± "
               f"{ci95(r.tolist()):.3f} | {c:.2f} | {k:.2f} |")  # fmt: skip

@@ -177,14 +177,21 @@ class HeadsPolicy:
     def _act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if self.order == "simultaneous":
             lead, fol = self.features(obs)
-            return self._heads(obs, {"leader": lead, "follower": fol}, GROUPS)
+            return self.adjust(obs, self._heads(obs, {"leader": lead, "follower": fol}, GROUPS),
+                               GROUPS)  # fmt: skip
         from rldc.envs.torchrl import planned_observation, staged_observations
 
         x0 = staged_observations(self.features, obs, 0)
-        out = self._heads(obs, x0, ("leader",))
+        out = self.adjust(obs, self._heads(obs, x0, ("leader",)), ("leader",))
         pobs = planned_observation(self.sim, obs, out["er"], out["lt"])
         x1 = staged_observations(self.features, pobs, 1, x0["lead_x"])
-        return {**out, **self._heads(obs, x1, ("follower",))}
+        return self.adjust(obs, {**out, **self._heads(obs, x1, ("follower",))}, ("follower",))
+
+    def adjust(self, obs: dict[str, np.ndarray], actions: dict[str, np.ndarray],
+               groups: tuple[str, ...]) -> dict[str, np.ndarray]:  # fmt: skip
+        """The actions of ``groups`` once their heads have chosen (a subclass replaces some;
+        with ``leaders_first`` the leaders' are final before the followers' heads read them)."""
+        return actions
 
     def _heads(self, obs: dict[str, np.ndarray], x: dict[str, np.ndarray],
                groups: tuple[str, ...]) -> dict[str, np.ndarray]:  # fmt: skip
