@@ -78,15 +78,33 @@ def test_labels_identical_for_any_split_of_the_episodes() -> None:
     assert whole["planner_slots"] == sum(p["planner_slots"] for p in pooled)
 
 
-def test_ray_engine_gives_the_same_labels() -> None:
-    """learner.engine=ray (the optional ``[ray]`` extra; skipped without it): the shards as Ray
-    tasks on a local two-CPU instance give the one-process rows bit for bit."""
+def _dying_once(job: ShardJob) -> dict:
+    """collect_shard, except that the first worker given episode 1 dies (SIGKILL) before
+    labelling; a marker file (``RLDC_TEST_DIED``) says it died, so the retry labels."""
+    marker = Path(os.environ["RLDC_TEST_DIED"])
+    if 1 in job.episodes and not marker.exists():
+        marker.touch()
+        os.kill(os.getpid(), signal.SIGKILL)
+    return collect_shard(job)
+
+
+def test_ray_gives_the_same_labels_and_retries_a_worker_killed_mid_shard(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """learner.engine=ray (the ``[ray]`` extra, in ``dev``; skipped without it): the shards as
+    Ray tasks on a local two-CPU instance, the worker labelling one of them killed; Ray runs
+    that shard again and the rows are the one-process rows bit for bit (the local engine stops
+    the run instead: below)."""
     ray = pytest.importorskip("ray")
     whole = collect_shard(_job([0, 1, 2]))
+    marker = tmp_path / "died"
+    monkeypatch.setenv("RLDC_TEST_DIED", str(marker))
+    monkeypatch.setattr(X, "collect_shard", _dying_once)
     try:
         pooled = X._Engine("ray", 2).map([_job([0]), _job([1, 2])])
     finally:
         ray.shutdown()
+    assert marker.exists()  # a worker did die
     joined = join_rows([p["rows"] for p in pooled], ["lt", "ft"])
     for d in ("lt", "ft"):
         for c in COLS:
