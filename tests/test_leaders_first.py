@@ -218,3 +218,19 @@ def test_a_rollout_counts_slots_and_reports_the_slots_efficiency(order: str) -> 
     want = float(batch["next", "ee"][played].mean())
     assert shown["ee"] == pytest.approx(want) and logged[-1]["charts/ee_episode"] == shown["ee"]
     assert want > 0
+
+
+def test_a_reset_of_no_environment_between_the_two_steps_keeps_the_followers_view() -> None:
+    from tensordict import TensorDict
+
+    env = face("leaders_first", B=2)
+    td = env.reset()
+    sample(td, torch.Generator().manual_seed(3))
+    nxt = env.step(td)["next"]
+    # the face's own _reset (EnvBase.reset fills the entries of the environments it does not
+    # reset from its input instead)
+    keep = env._reset(TensorDict({"_reset": torch.zeros(2, 1, dtype=torch.bool)}, batch_size=[2]))
+    for g in ("leader", "follower"):
+        assert torch.equal(keep[g, "observation"], nxt[g, "observation"])
+        for d in BY_ROLE[g]:
+            assert torch.equal(keep[g, d, "action_mask"], nxt[g, d, "action_mask"])

@@ -165,7 +165,7 @@ class RLDCTorchEnv(EnvBase):
         self._set_specs(obs_spec, gshape, actions, reward, state)
         self._on_cpu = self.device is None or self.device.type == "cpu"
         self._last_ee = np.zeros((1, 1), np.float32)  # "ee" of the last transition
-        self._obs = self.sim.observe()
+        self._obs = self._view = self.sim.observe()  # _view: what the acting group reads
         self._output(self._obs, record=None)  # attach the first masks
 
     def _observation_spec(self, gshape: Callable[..., tuple[int, ...]]) -> Callable:
@@ -390,14 +390,14 @@ class RLDCTorchEnv(EnvBase):
                         "RLDCTorchEnv runs its B environments in lockstep: '_reset' must be all "
                         "True or all False"
                     )
-                return self._output(self._obs, record=None).set(
+                return self._output(self._view, record=None).set(
                     "ee", self._to_torch(self._last_ee.copy())
                 )
         self._last_ee = np.zeros((self.sim.B, 1), np.float32)
         if self._decision_rewards is not None:
             self._decision_rewards.reset()
         self._stage, self._held = 0, {}
-        self._obs = self.sim.reset()
+        self._obs = self._view = self.sim.reset()
         return self._output(self._obs, record=None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -411,8 +411,9 @@ class RLDCTorchEnv(EnvBase):
             if self.invalid == "raise":
                 modes.check_valid(self._obs, self._held, roles=("leader",))
             self._stage = 1
-            pobs = planned_observation(self.sim, self._obs, self._held["er"], self._held["lt"])
-            return self._output(pobs, record=None, half=True)
+            self._view = planned_observation(self.sim, self._obs, self._held["er"],
+                                             self._held["lt"])  # fmt: skip
+            return self._output(self._view, record=None, half=True)
         if self.staged:
             actions = {**self._held, **self._decisions(tensordict, ("follower",))}
             if self.invalid == "raise":
@@ -424,7 +425,7 @@ class RLDCTorchEnv(EnvBase):
                 modes.check_valid(self._obs, actions)
         record = self.sim.step(actions)
         self._last_ee = record["ee"].reshape(self.sim.B, 1).astype(np.float32)
-        self._obs = self.sim.observe()
+        self._obs = self._view = self.sim.observe()
         return self._output(self._obs, record=record)
 
     def _set_seed(self, seed: int | None) -> None:
