@@ -521,20 +521,31 @@ def test_prune_keeps_the_heads_that_pay_on_validation(scores, kept, margin) -> N
     assert all(got[d] is heads[d] for d in got)
 
 
-def test_a_pruned_run_saves_and_plays_the_heads_it_kept(tmp_path: Path) -> None:
+def test_a_pruned_run_saves_and_plays_the_heads_it_kept(tmp_path: Path, monkeypatch) -> None:
+    """A run with prune=true whose validation says LT's head pays and FT's does not (a made-up
+    score): heads.pt holds LT's head only, the run's policy plays it with FT on greedy's rule,
+    and the summary still points at the labels (every decision's)."""
     import torch
 
     from rldc.run.experiment import train
 
+    monkeypatch.setattr(X.ExpertTrainer, "_validate",
+                        lambda self, ctx, h, m: [1.0 if "lt" in h else 0.0])  # fmt: skip
     c = json.loads(json.dumps(EXPERT))
     c["learner"].update(rounds=1, prune=True)
     c["tensorboard"] = False
     s = train(c, tmp_path / "run")
-    flags = {d: s["history"][-1][f"{X.T_KEPT}_{d}"] for d in ("lt", "ft")}
+    assert {d: s["history"][-1][f"{X.T_KEPT}_{d}"] for d in ("lt", "ft")} == {"lt": 1, "ft": 0}
     saved = torch.load(tmp_path / "run" / X.HEADS, weights_only=False)
-    assert sorted(saved) == sorted(d for d, k in flags.items() if k == 1.0)
+    assert sorted(saved) == ["lt"] and s["heads"] == X.HEADS and s["labels"] == X.LABELS
+    assert sorted(X.load_labels(tmp_path / "run" / X.LABELS)) == ["ft", "lt"]
     tr = X.ExpertTrainer(X.ExpertConfig(**c["learner"] | {"kind": "expert"}),
                          {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, SC, S)  # fmt: skip
     tr.state["heads"], tr.state["margin"] = saved, s["margin"]
     pol, _ = tr.policy(Simulator(SC, batch_size=1, seed=0))
-    assert sorted(d for d, src in pol.sources.items() if src == "learn") == sorted(saved)
+    assert pol.sources["lt"] == "learn" and pol.sources["ft"] == GUIDE_RULES["ft"]
+
+
+def test_prune_needs_validation_episodes() -> None:
+    with pytest.raises(ValueError, match=r"^validation_episodes=0: must be >= 1 with prune=true"):
+        X.ExpertConfig(prune=True, margins=[0.0], validation_episodes=0).validate()

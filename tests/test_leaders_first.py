@@ -43,7 +43,7 @@ def test_a_slot_is_two_steps_and_the_followers_see_the_leaders_moves() -> None:
     for _ in range(SC.T):
         obs, t = env.sim.observe(), env.sim.t
         lead0, fol0 = feats(obs)
-        assert np.array_equal(td["leader", "observation"][..., :-1].numpy(), lead0)
+        assert np.array_equal(td["leader", "observation"][..., : lead0.shape[-1]].numpy(), lead0)
         assert np.array_equal(td["follower", "observation"][..., :-1].numpy(), fol0)
         assert (td["leader", "observation"][..., -1] == 1).all()
         assert (td["follower", "observation"][..., -1] == 0).all()
@@ -61,6 +61,17 @@ def test_a_slot_is_two_steps_and_the_followers_see_the_leaders_moves() -> None:
         assert not np.array_equal(want, fol0)  # the plan changes what the followers read
         assert (nxt["follower", "observation"][..., -1] == 1).all()
         assert (nxt["leader", "observation"][..., -1] == 0).all()
+        F = lead0.shape[-1]  # the leaders: their slot features, then what they chose
+        assert np.array_equal(nxt["leader", "observation"][..., :F].numpy(), lead0)
+        assert not td["leader", "observation"][..., F:-1].any()  # nothing held at stage 0
+        start = F
+        for d in BY_ROLE["leader"]:
+            n = SC.action_counts[d]
+            block = nxt["leader", "observation"][..., start : start + n]
+            want_1h = torch.nn.functional.one_hot(td["leader", d, "action"], n).float()
+            assert torch.equal(block, want_1h), d
+            start += n
+        assert start == nxt["leader", "observation"].shape[-1] - 1
         for d in BY_ROLE["follower"]:
             assert torch.equal(nxt["follower", d, "action_mask"],
                                torch.as_tensor(obs[f"mask_{d}"]))  # fmt: skip
@@ -234,3 +245,21 @@ def test_a_reset_of_no_environment_between_the_two_steps_keeps_the_followers_vie
         assert torch.equal(keep[g, "observation"], nxt[g, "observation"])
         for d in BY_ROLE[g]:
             assert torch.equal(keep[g, d, "action_mask"], nxt[g, d, "action_mask"])
+
+
+def test_the_state_after_the_leaders_step_says_what_they_chose() -> None:
+    """Two leader actions that plan the same cells (they differ in AP only) lead to different
+    states: the followers' step's TD target or value reads the leaders' choice."""
+    env = face("leaders_first", B=1, state=True)
+    td = env.reset()
+    sample(td, torch.Generator().manual_seed(5))
+    td["leader", "er", "action"][:] = 0
+    a, b = td.clone(), td.clone()
+    m = td["leader", "ap", "action_mask"][0, 0]
+    a["leader", "ap", "action"][0, 0] = int(torch.nonzero(m)[0])
+    b["leader", "ap", "action"][0, 0] = int(torch.nonzero(m)[-1])
+    sa = env.step(a)["next"]
+    env._stage = 0  # the same slot again: the leaders' step only moved the stage
+    sb = env.step(b)["next"]
+    assert torch.equal(sa["follower", "observation"], sb["follower", "observation"])
+    assert not torch.equal(sa["state"], sb["state"])

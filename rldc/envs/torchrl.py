@@ -43,8 +43,10 @@ a slot takes two env steps. At the first the leaders act (ER, AP, LT); at the se
 followers act (DC, FT, TD) on features that see their leaders' moves of the slot (the cells the
 swarms are heading for, the leader's planned move: what the coordinator's followers read), and
 the simulator plays the slot. Each group's observation gains a last entry, 1 when the group acts
-at this step; the other group's masks allow action 0 only (its actions are ignored: a forced
-action carries no policy gradient) and its observation is the slot's. The reward and ``"ee"`` are
+at this step, and the leaders' the one-hot ER, AP and LT actions they chose (zero at their own
+step: the state after their step says what they did); the other group's masks allow action 0
+only (its actions are ignored: a forced action carries no policy gradient) and its observation
+is the slot's. The reward and ``"ee"`` are
 0 after the leaders' step and the slot's after the followers' (``env.steps_per_slot`` is 2; a
 learner discounting per step uses ``sigma ** (1 / steps_per_slot)`` to keep a slot's discount).
 The default ``"simultaneous"`` is one step a slot: a follower decides with its leader, from the
@@ -187,8 +189,9 @@ class RLDCTorchEnv(EnvBase):
             enc = self._features.encoder
             self.leader_slices = enc.slices("er")
             self.follower_slices = enc.slices("dc")
-            bit = int(self.staged)  # the "acts at this step" entry
-            dims = {"leader": self._features.leader_dim + bit,
+            bit = int(self.staged)  # the "acts at this step" entry (and the held actions)
+            held = held_width(sc.action_counts) if self.staged else 0
+            dims = {"leader": self._features.leader_dim + held + bit,
                     "follower": self._features.follower_dim + bit}  # fmt: skip
 
             def obs_spec(g: str):
@@ -256,7 +259,8 @@ class RLDCTorchEnv(EnvBase):
     def _observations(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """(B, n, F) float32 observation of each group."""
         if self.staged:
-            return staged_observations(self._features, obs, self._stage, self._lead_x)
+            return staged_observations(self._features, obs, self._stage, self._lead_x,
+                                       self._held)  # fmt: skip
         if self._features is not None:
             lead, fol = self._features(obs)
             return {"leader": lead, "follower": fol}
@@ -459,22 +463,40 @@ def planned_observation(
     return with_plan(obs, leader_next_cell(obs, er, lt, side))
 
 
+def held_width(counts: dict[str, int]) -> int:
+    """Entries of the leaders' held actions in a leaders_first leader observation."""
+    return sum(int(counts[d]) for d in LEADER_DECISIONS)
+
+
 def staged_observations(
     features: modes.Features, obs: dict[str, np.ndarray], stage: int,
-    lead_x: np.ndarray | None = None,
+    lead_x: np.ndarray | None = None, held: dict[str, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:  # fmt: skip
-    """The leaders_first observations (B, n, F + 1) of each group at ``stage`` (0: the leaders
-    act, on the slot's features; 1: the followers act, on features of ``obs`` with its
-    ``leader_next_cell``, the leaders repeating ``lead_x``, their stage-0 features), the last
-    entry 1 for the group that acts. Also returns ``"lead_x"`` (the leaders' features)."""
+    """The leaders_first observations of each group at ``stage``, the last entry 1 for the
+    group that acts. Stage 0 (the leaders act): the slot's features, the leaders' held-action
+    block zero. Stage 1 (the followers act): the followers' features of ``obs`` with its
+    ``leader_next_cell``; the leaders' ``lead_x`` (their stage-0 features) followed by the
+    one-hot ER, AP and LT actions ``held`` (B, M) they chose, so that the state after the
+    leaders' step says what they did (ER = return and LT = stay plan the same cell, and AP no
+    cell). Leaders (B, M, F_L + sum of the ER, AP, LT counts + 1), followers (B, N, F_F + 1);
+    also returns ``"lead_x"``."""
+    counts = features.encoder.sc.action_counts
     if stage == 0:
         lead, fol = features(obs)
     else:
         lead, fol = lead_x, features.encoder(obs, role="follower")["dc"]
     B, M, N = lead.shape[0], lead.shape[1], fol.shape[1]
     f32 = np.float32
+    block = np.zeros((B, M, held_width(counts)), f32)
+    if stage == 1:
+        start = 0
+        for d in LEADER_DECISIONS:
+            np.put_along_axis(block, start + held[d][..., None], 1.0, axis=-1)
+            start += int(counts[d])
     return {
-        "leader": np.concatenate([lead, np.full((B, M, 1), 1 - stage, f32)], -1, dtype=f32),
+        "leader": np.concatenate(
+            [lead, block, np.full((B, M, 1), 1 - stage, f32)], -1, dtype=f32
+        ),  # fmt: skip
         "follower": np.concatenate([fol, np.full((B, N, 1), stage, f32)], -1, dtype=f32),
         "lead_x": lead,
     }

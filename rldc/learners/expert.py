@@ -128,8 +128,10 @@ class ExpertConfig(LearnerConfig):
         if len(m) > 1 and self.validation_episodes < 1:
             _bad("validation_episodes", self.validation_episodes,
                  ">= 1 when several margins are to be chosen from")  # fmt: skip
-        _one_of("teacher", self.teacher, tuple(TEACHERS))
         _bool("prune", self.prune)
+        if self.prune and self.validation_episodes < 1:
+            _bad("validation_episodes", self.validation_episodes, ">= 1 with prune=true")
+        _one_of("teacher", self.teacher, tuple(TEACHERS))
         _one_of("engine", self.engine, ENGINES)
         if self.engine == "ray":
             try:
@@ -522,8 +524,8 @@ class ExpertTrainer:
             v = float(np.mean(self._validate(ctx, trial, margin)))
             if v >= best:  # ties to the rule: a head must pay for its place
                 kept, best = trial, v
-        if kept and len(kept) < len(heads):
-            margin = self._choose_margin(ctx, kept)
+        if len(kept) < len(heads):  # chosen again; no head left: greedy, margin 0
+            margin = self._choose_margin(ctx, kept) if kept else 0.0
         return kept, margin, {d: d in kept for d in self.decisions}
 
     def _test(self, ctx: Any) -> list[float]:
@@ -552,7 +554,7 @@ class ExpertTrainer:
             "rounds": len(st["eval_history"]),
             "margin": st["margin"],
             "heads": HEADS if st["heads"] else None,  # learner=distilled learner.heads=<run>
-            "labels": LABELS if st["heads"] else None,  # learner=dqfd learner.start=<run>
+            "labels": LABELS if st["rounds"] else None,  # learner=dqfd learner.start=<run>
             "wall_by_phase_s": st["walls"],
             "history": st["history"],
         }

@@ -196,6 +196,7 @@ class MAPPOLearner:
         self.policy, self.nets, self.critics, self.gae, self.losses = build_mappo(env, cfg)
         self.params = total_params(list(self.losses.values()))
         self.opt = torch.optim.Adam(self.params, lr=cfg.lr)
+        self.per_slot = int(getattr(env, "steps_per_slot", 1))  # rows a slot (leaders_first: 2)
 
     def update(self, batch: Any) -> dict[str, float]:
         import torch
@@ -213,7 +214,7 @@ class MAPPOLearner:
         steps = 0
         for _ in range(cfg.epochs):
             perm = torch.randperm(n)
-            for idx in perm.split(cfg.minibatch):
+            for idx in perm.split(cfg.minibatch * self.per_slot):  # rows: env steps
                 mb = data[idx]
                 total = 0.0
                 for (g, d), loss in self.losses.items():

@@ -108,6 +108,11 @@ class QMIXConfig(LearnerConfig):
         return QMIXTrainer(self, c, scenario, streams, device)
 
 
+def _per_slot(env: Any) -> int:
+    """Env steps (replay rows) a slot takes on ``env`` (2 with ``order=leaders_first``)."""
+    return int(getattr(env, "steps_per_slot", 1))
+
+
 def _pack(widths: list[int]) -> nn.Module:
     """Every head's action values and masks as one (*b, A, n_max) group ("agents"), padded with
     masked entries. Hand-written because ``QMixerLoss`` reads one action-value tensor of one
@@ -212,8 +217,10 @@ class QMIXLearner:
         self.params = total_params([self.loss])
         self.opt = torch.optim.Adam(self.params, lr=cfg.lr)
         self.rb = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(cfg.buffer_size), sampler=RandomSampler(),
-            batch_size=cfg.batch_size,
+            # rows are env steps: with leaders_first two a slot, so the settings' env-slots
+            # are twice the rows (a replay of the same slots, batches of the same slots)
+            storage=LazyTensorStorage(cfg.buffer_size * _per_slot(env)), sampler=RandomSampler(),
+            batch_size=cfg.batch_size * _per_slot(env),
         )  # fmt: skip
 
     def set_epsilon(self, eps: float) -> None:
@@ -292,8 +299,8 @@ class QMIXTrainer(FaceTrainer):
         lr = self.learner
         lr.add(batch)
         steps = 0
-        if len(lr.rb) >= self.cfg.warmup:
-            steps = max(1, round(self.cfg.replay_ratio * self.steps / self.cfg.batch_size))
+        if len(lr.rb) >= self.cfg.warmup * _per_slot(self.env):
+            steps = max(1, round(self.cfg.replay_ratio * self.frames / self.cfg.batch_size))
         out = lr.learn(steps)
         out["charts/epsilon"] = self.epsilon(unit)
         out["replay/qmix"] = float(len(lr.rb))

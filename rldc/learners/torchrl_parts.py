@@ -184,7 +184,7 @@ class HeadsPolicy:
         x0 = staged_observations(self.features, obs, 0)
         out = self.adjust(obs, self._heads(obs, x0, ("leader",)), ("leader",))
         pobs = planned_observation(self.sim, obs, out["er"], out["lt"])
-        x1 = staged_observations(self.features, pobs, 1, x0["lead_x"])
+        x1 = staged_observations(self.features, pobs, 1, x0["lead_x"], out)
         return self.adjust(obs, {**out, **self._heads(obs, x1, ("follower",))}, ("follower",))
 
     def adjust(self, obs: dict[str, np.ndarray], actions: dict[str, np.ndarray],
