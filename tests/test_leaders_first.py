@@ -151,18 +151,13 @@ def test_the_policy_acts_as_the_faces_agents_would() -> None:
         obs = env.sim.observe()
         got, _ = pol.act(obs)
         with torch.no_grad():
-            for d in BY_ROLE["leader"]:
-                q = nets["leader", d](td["leader", "observation"])
-                q = q.masked_fill(~td["leader", d, "action_mask"], -torch.inf)
-                td["leader", d, "action"] = q.argmax(-1)
-                assert np.array_equal(got[d], q.argmax(-1).numpy())
-            td = env.step(td)["next"]
-            for d in BY_ROLE["follower"]:
-                q = nets["follower", d](td["follower", "observation"])
-                q = q.masked_fill(~td["follower", d, "action_mask"], -torch.inf)
-                td["follower", d, "action"] = q.argmax(-1)
-                assert np.array_equal(got[d], q.argmax(-1).numpy())
-            td = env.step(td)["next"]
+            for g in ("leader", "follower"):  # the face's two steps, in order
+                for d in BY_ROLE[g]:
+                    q = nets[g, d](td[g, "observation"])
+                    q = q.masked_fill(~td[g, d, "action_mask"], -torch.inf)
+                    td[g, d, "action"] = q.argmax(-1)
+                    assert np.array_equal(got[d], q.argmax(-1).numpy())
+                td = env.step(td)["next"]
 
 
 def test_the_learners_discount_a_slot_by_sigma() -> None:
