@@ -252,8 +252,9 @@ class RLDCTorchEnv(EnvBase):
 
     # ------------------------------------------------------------------ helpers
     def _to_torch(self, x: np.ndarray) -> torch.Tensor:
-        """A (1-or-B, ...) numpy array as a tensor of the env's batch shape (zero-copy on CPU)."""
-        t = torch.from_numpy(np.ascontiguousarray(x[0] if self.unbatched else x))
+        """A (1-or-B, ...) numpy array as a tensor of the env's batch shape (zero-copy on CPU
+        unless the array is read-only: torch cannot share a read-only buffer, so it is copied)."""
+        t = torch.from_numpy(np.require(x[0] if self.unbatched else x, requirements=["C", "W"]))
         return t if self._on_cpu else t.to(self.device)
 
     def _observations(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
