@@ -1,0 +1,43 @@
+"""Per-run table of trained runs paired with greedy (rldc.analysis.paired): one row a run, a line
+per variant over seeds, and optionally the CSV of docs/figures.
+
+    python scripts/marl_table.py runs/vdn_1m/*/ runs/ippo_1m/*/ --csv docs/figures/marl_paper.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from rldc.analysis.expert import write_csv
+from rldc.analysis.paired import COLUMNS, paired_rows, variant_lines
+
+SHOWN = ("variant", "seed", "ee", "ratio", "ratio_ci95", "better_in", "env_slots", "wall_s",
+         "slots_per_s", "captured", "conflicts")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="run directories whose summary pairs with greedy")
+    ap.add_argument("--csv", help=f"write the rows here (columns: {', '.join(COLUMNS)})")
+    args = ap.parse_args(argv)
+    try:
+        rows = paired_rows(args.runs)
+    except (ValueError, KeyError, OSError) as err:
+        print(f"marl_table: {err}", file=sys.stderr)
+        return 2
+    rows.sort(key=lambda r: (r["variant"], r["env_slots"], r["seed"]))
+    print("| " + " | ".join(SHOWN) + " |")
+    print("|" + "---|" * len(SHOWN))
+    for r in rows:
+        print("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else f"{r[c]}"
+                                for c in SHOWN) + " |")  # fmt: skip
+    for line in variant_lines(rows):
+        print(line)
+    if args.csv:
+        write_csv(rows, args.csv)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
