@@ -2,6 +2,7 @@
 the margin chosen on validation episodes, then the test episodes against greedy.
 
     python scripts/expert_refit.py runs/expert_lt1/*/ [--members 1] [--hidden 128] [--epochs 30]
+        [--target gain]
 """
 
 from __future__ import annotations
@@ -22,11 +23,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--margins", type=float, nargs="+", default=[0.0, 25.0, 50.0, 100.0])
     ap.add_argument("--episodes", type=int, default=200, help="test episodes 0..N-1")
+    ap.add_argument(
+        "--target",
+        default="gain",
+        choices=["gain", "shrunk"],
+        help="fit the gains, or the gains shrunk towards 0 by their SE",
+    )
     args = ap.parse_args(argv)
     try:
         out = refit_pooled(args.runs, decision=args.decision, members=args.members,
                            hidden=args.hidden, epochs=args.epochs, margins=args.margins,
-                           episodes=args.episodes)  # fmt: skip
+                           episodes=args.episodes, target=args.target)  # fmt: skip
     except (ValueError, OSError) as err:
         print(f"expert_refit: {err}", file=sys.stderr)
         return 2

@@ -457,6 +457,8 @@ def test_a_pooled_refit_of_one_run_replays_the_runs_own_fit(tmp_path: Path) -> N
     out = refit_pooled([tmp_path / "run"], **kw)
     assert out["values"] == run["eval_ee"] and out["margin"] == 20.0
     assert out["ratio"] == pytest.approx(run["ratio_greedy"])
+    shrunk = refit_pooled([tmp_path / "run"], target="shrunk", **kw)  # other targets fitted
+    assert shrunk["rows"] == out["rows"] and shrunk["mse"] != out["mse"]
     twice = refit_pooled([tmp_path / "run"] * 2, **kw)
     assert twice["rows"] == 2 * out["rows"] and twice["layouts"] == 2 * out["layouts"] == 8
     with pytest.raises(ValueError, match="no ft labels"):

@@ -17,7 +17,7 @@ from rldc.run.stats import mean_ci
 
 __all__ = [
     "COLUMNS", "DQFD_COLUMNS", "dqfd_rows", "expert_rows", "export_start", "recipe_line",
-    "off_rule", "refit_pooled", "round_rows", "write_csv",
+    "TARGETS", "off_rule", "refit_pooled", "round_rows", "write_csv",
 ]  # fmt: skip
 
 #: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
@@ -108,14 +108,27 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
         w.writerows(rows)
 
 
+def _shrunk(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    g, se = cols["g"], cols["s"]
+    keep = np.maximum(0.0, 1.0 - se**2 / np.maximum(g**2, np.finfo(np.float32).tiny))
+    return {**cols, "g": (g * keep).astype(cols["g"].dtype)}
+
+
+#: refit_pooled's fit targets: the labels' columns -> the columns fitted.
+TARGETS = {"gain": lambda cols: cols, "shrunk": _shrunk}
+
+
 def refit_pooled(
     runs: Sequence[str | Path], *, decision: str = "lt", members: int = 1, hidden: int = 128,
     epochs: int = 30, margins: Sequence[float] = (0.0, 25.0, 50.0, 100.0), seed: int = 12345,
     validation_first: int = 1000, validation_episodes: int = 50, episodes: int = 200,
+    target: str = "gain",
 ) -> dict[str, Any]:  # fmt: skip
     """Fit one ``decision`` head on every round's labels of ``runs`` (their checkpoints; the
     runs' layouts are disjoint when their seeds differ), choose the margin on the validation
     episodes and play the test episodes 0..``episodes``-1 against greedy on the same episodes.
+    ``target``: ``gain`` fits the labels' gains, ``shrunk`` each gain shrunk towards 0 (greedy's
+    action) by its SE, positive-part James-Stein per target: ``g max(0, 1 - s^2 / g^2)``.
     Returns the rows and layouts pooled, the fit's (train, held-out) MSE, the validation mean
     E^effi per margin, the margin (:func:`rldc.learners.expert.choose_margin`, the learner's own
     choice), and the test's mean of per-episode ratios (with its interval over
@@ -132,6 +145,8 @@ def refit_pooled(
     from rldc.run.evaluation import evaluate, run_config
     from rldc.sim.simulator import Simulator
 
+    if target not in TARGETS:
+        raise ValueError(f"target={target!r}: must be one of {list(TARGETS)}")
     if not runs:
         raise ValueError("refit_pooled: no runs given")
     configs = [run_config(r) for r in runs]
@@ -142,7 +157,7 @@ def refit_pooled(
         rounds = _rounds(run)
         if decision not in (rounds[0] if rounds else {}):
             raise ValueError(f"{run}: no {decision} labels (learner.decisions of the run)")
-        rows += [{decision: r[decision]} for r in rounds]
+        rows += [{decision: TARGETS[target](r[decision])} for r in rounds]
         layouts += c["learner"]["layouts"] * len(rounds)
     cfg = ExpertConfig(decisions=[decision], members=members, hidden=hidden, epochs=epochs)
     cfg.validate()
