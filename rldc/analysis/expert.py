@@ -110,7 +110,8 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
 
 def _shrunk(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     g, se = cols["g"], cols["s"]
-    keep = np.maximum(0.0, 1.0 - se**2 / np.maximum(g**2, np.finfo(np.float32).tiny))
+    ratio = np.divide(se**2, g**2, out=np.full(g.shape, np.inf, g.dtype), where=g != 0)
+    keep = np.maximum(0.0, 1.0 - ratio)  # a zero gain stays zero
     return {**cols, "g": (g * keep).astype(cols["g"].dtype)}
 
 
