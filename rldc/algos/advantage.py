@@ -17,36 +17,14 @@ from rldc.algos.rules import RULES
 from rldc.sim.plan import planned_cells
 from rldc.sim.tables import STEPS
 
-__all__ = ["rule_block", "rule_draws"]
-
-
-class _PerBlockDraws:
-    """``default_rng(0)`` for each block of rows: block i's ``rows[i]`` rows get the draws a
-    batch of its rows alone would."""
-
-    def __init__(self, rows: list[int]) -> None:
-        self.rows = rows
-        self.rngs = [np.random.default_rng(0) for _ in rows]
-
-    def random(self, shape: tuple[int, ...]) -> NDArray[np.float64]:
-        rest = tuple(shape[1:])
-        return np.concatenate([g.random((r, *rest)) for g, r in zip(self.rngs, self.rows)])
-
-
-def rule_draws(sim: Any) -> Any:
-    """The rule block's tie-break generator: ``default_rng(0)``, so collection and acting agree.
-    A rollout batch of blocks (``sim.row_blocks``, rows per block; ``RolloutPlanner.gains_many``)
-    gets one per block: a row's draws are those of its own block's batch, not of the rows before
-    it."""
-    blocks = getattr(sim, "row_blocks", None)
-    return np.random.default_rng(0) if blocks is None else _PerBlockDraws(blocks)
+__all__ = ["rule_block"]
 
 
 def rule_block(sim: Any, obs: dict, d: str) -> NDArray[np.float32]:
     """What the advantage is relative to, as features (B, n_agents, A + 1): the one-hot of the
     greedy rule's action (ties broken by a fixed generator, so collection and acting agree) and,
     for FT, how many other followers' greedy targets are the same small cell (0 elsewhere)."""
-    a = RULES[d][GUIDE_RULES[d]](sim, obs, rule_draws(sim))
+    a = RULES[d][GUIDE_RULES[d]](sim, obs, np.random.default_rng(0))
     out = np.zeros((*a.shape, sim.sc.action_counts[d] + 1), dtype=np.float32)
     np.put_along_axis(out, a[..., None], 1.0, axis=-1)
     if d == "ft":

@@ -29,8 +29,8 @@ from rldc.sim.plan import leader_next_cell, with_plan
 from rldc.sim.simulator import Simulator
 
 __all__ = [
-    "COLS", "ShardJob", "collect_shard", "join_rows", "label_episode", "label_episodes",
-    "label_picks", "played_slots", "relative_to_rule",
+    "COLS", "ShardJob", "collect_shard", "join_rows", "label_episode", "label_picks",
+    "played_slots", "relative_to_rule",
 ]  # fmt: skip
 
 #: Columns of a decision's rows: features, rule block, gains over greedy's action, their
@@ -73,70 +73,35 @@ def label_episode(
     DQN features; ``planner.episode`` should be set by the caller (the futures' stream). Returns
     the rows per decision (each column stacked over the labelled slots: (k, n_agents, ...)) and
     the number of planner slots simulated (batch rows x slots stepped)."""
-    rows, model = label_episodes([sim], [policy], planner, encoder, [env_seed],
-                                 [planner.episode], [picks], decisions)  # fmt: skip
-    return rows[0], model
-
-
-def label_episodes(
-    sims: Sequence[Simulator], policies: Sequence[Coordinator], planner: RolloutPlanner,
-    encoder: Any, env_seeds: Sequence[int], keys: Sequence[int | None],
-    picks: Sequence[Sequence[int]], decisions: Sequence[str],
-) -> tuple[list[dict[str, dict[str, NDArray]]], int]:  # fmt: skip
-    """:func:`label_episode` of several episodes played in lockstep, each on its own simulator
-    (B = 1) with its own policy: at every slot the episodes that label it are scored in one
-    :meth:`RolloutPlanner.gains_many` call (episode i's futures keyed by ``keys[i]``), and an
-    episode stops after its last pick. Every episode's rows are bit for bit its own
-    :func:`label_episode`'s (every stream is the episode's; tested). Returns the rows per episode
-    and the planner slots simulated."""
-    n = len(sims)
-    if not n == len(policies) == len(env_seeds) == len(keys) == len(picks):
-        raise ValueError("label_episodes: one policy, seed, key and picks per simulator")
-    picks = [sorted(int(t) for t in p) for p in picks]
-    todo = [set(p) for p in picks]
-    obs = [sim.reset(seed=s) for sim, s in zip(sims, env_seeds, strict=True)]
-    for policy in policies:
-        policy.reset()
-    data = [{d: {k: [] for k in COLS} for d in decisions} for _ in range(n)]
-    model_slots = 0
-    for t in range(max(p[-1] for p in picks) + 1):
-        live = [i for i in range(n) if t <= picks[i][-1]]
-        actions = {i: policies[i].act(obs[i], 0.0)[0] for i in live}
-        now = [i for i in live if t in todo[i]]
-        if now:
-            gains = planner.gains_many(
-                [sims[i] for i in now],
-                [obs[i] for i in now],
-                [actions[i] for i in now],
-                [keys[i] for i in now],
-            )
-            model_slots += planner.last_rows
-            for i, g in zip(now, gains, strict=True):
-                _append(data[i], sims[i], obs[i], actions[i], g, encoder, decisions)
-        for i in live:
-            sims[i].step(actions[i])
-            obs[i] = sims[i].observe()
-    out = [{d: {k: np.stack(v) for k, v in cols.items()} for d, cols in ep.items()} for ep in data]
-    return out, model_slots
-
-
-def _append(data: dict, sim: Simulator, obs: dict, actions: dict, gains: Any, encoder: Any,
-            decisions: Sequence[str]) -> None:  # fmt: skip
-    """One labelled slot's rows (module docstring) appended to ``data`` (decision -> column)."""
+    picks = sorted(int(t) for t in picks)
+    obs = sim.reset(seed=env_seed)
+    policy.reset()
     side = sim.Gc if sim.sc.flat else sim.sc.G
-    pobs = with_plan(obs, leader_next_cell(obs, actions["er"], actions["lt"], side))
-    feats = {**encoder(obs, "leader"), **encoder(pobs, "follower")}
-    for d in decisions:
-        o = obs if d == "lt" else pobs
-        block = rule_block(sim, o, d)[0]
-        rule = block[:, :-1].argmax(axis=1)
-        g, s = relative_to_rule(gains.mean[d], gains.se[d], rule)
-        data[d]["x"].append(feats[d][0])
-        data[d]["r"].append(block)
-        data[d]["g"].append(np.nan_to_num(g, nan=0.0).astype(np.float32))
-        data[d]["s"].append(np.nan_to_num(s, nan=0.0).astype(np.float32))
-        data[d]["m"].append(obs[f"mask_{d}"][0])
-        data[d]["a"].append(rule)
+    data: dict[str, dict[str, list]] = {d: {k: [] for k in COLS} for d in decisions}
+    model_slots = 0
+    todo = set(picks)
+    for t in range(picks[-1] + 1):
+        actions, _ = policy.act(obs, 0.0)
+        if t in todo:
+            pobs = with_plan(obs, leader_next_cell(obs, actions["er"], actions["lt"], side))
+            feats = {**encoder(obs, "leader"), **encoder(pobs, "follower")}
+            gains = planner.gains(sim, obs, actions)
+            model_slots += planner.last_rows
+            for d in decisions:
+                o = obs if d == "lt" else pobs
+                block = rule_block(sim, o, d)[0]
+                rule = block[:, :-1].argmax(axis=1)
+                g, s = relative_to_rule(gains.mean[d], gains.se[d], rule)
+                data[d]["x"].append(feats[d][0])
+                data[d]["r"].append(block)
+                data[d]["g"].append(np.nan_to_num(g, nan=0.0).astype(np.float32))
+                data[d]["s"].append(np.nan_to_num(s, nan=0.0).astype(np.float32))
+                data[d]["m"].append(obs[f"mask_{d}"][0])
+                data[d]["a"].append(rule)
+        sim.step(actions)
+        obs = sim.observe()
+    out = {d: {k: np.stack(v) for k, v in cols.items()} for d, cols in data.items()}
+    return out, model_slots
 
 
 # ------------------------------------------------------------------------------ shards
@@ -158,50 +123,39 @@ class ShardJob:
     popularity: str  # the planner's readings (rldc.algos.rollout)
     positions: str
     build_policy: Callable[[Simulator, np.random.Generator], Coordinator] | None = None
-    # episodes labelled together in lockstep (learner.batch_episodes; the rows are the same
-    # for any value, only the planner's batches and the time differ)
-    batch_episodes: int = 1
 
 
 def collect_shard(job: ShardJob) -> dict[str, Any]:
     """Label the episodes of ``job`` in this process: ``{"rows": {d: {col: array}},
     "env_slots", "planner_slots"}``, rows in episode order. The played policy's tie-breaks are
     one stream per episode (``job.rngs``), the planner's futures keyed by the episode's
-    environment seed; groups of ``job.batch_episodes`` episodes are played in lockstep and their
-    labelled slots scored together (:func:`label_episodes`: the same rows for any group size)."""
+    environment seed."""
     import torch
 
     from rldc.algos.coordinator import GUIDE_RULES
     from rldc.envs.features import FeatureEncoder
 
     torch.set_num_threads(1)
-    group = max(1, min(int(getattr(job, "batch_episodes", 1)), len(job.episodes)))
-    sims = [Simulator(job.sc, batch_size=1, seed=0) for _ in range(group)]
+    sim = Simulator(job.sc, batch_size=1, seed=0)
     rng = job.rngs[0]
     if job.build_policy is None:
-        policies = [Coordinator(s, dict(GUIDE_RULES), None, rng=rng) for s in sims]
+        policy = Coordinator(sim, dict(GUIDE_RULES), None, rng=rng)
     else:
-        policies = [job.build_policy(s, rng) for s in sims]
-    planner = RolloutPlanner(sims[0], policies[0], job.horizon, job.mc, seed=job.seed,
+        policy = job.build_policy(sim, rng)
+    planner = RolloutPlanner(sim, policy, job.horizon, job.mc, seed=job.seed,
                              decisions=tuple(job.decisions), popularity=job.popularity,
                              positions=job.positions)  # fmt: skip
-    encoder = FeatureEncoder(sims[0])
+    encoder = FeatureEncoder(sim)
     parts, env_slots, model = [], 0, 0
-    for lo in range(0, len(job.episodes), group):
-        eps = job.episodes[lo : lo + group]
-        seeds, rngs = job.env_seeds[lo : lo + group], job.rngs[lo : lo + group]
-        if not len(eps) == len(seeds) == len(rngs):
-            raise ValueError("ShardJob: one environment seed and generator per episode")
-        for policy, e_rng in zip(policies, rngs):
-            policy.rng = e_rng
-        picks = [label_picks(job.seed, e, job.sc.T, job.label_slots) for e in eps]
-        k = len(eps)
-        rows, m = label_episodes(sims[:k], policies[:k], planner, encoder, seeds, seeds, picks,
-                                 job.decisions)  # fmt: skip
-        parts += rows
-        env_slots += sum(int(p[-1]) + 1 for p in picks)
+    for e, env_seed, e_rng in zip(job.episodes, job.env_seeds, job.rngs, strict=True):
+        policy.rng = e_rng
+        planner.episode = env_seed
+        picks = label_picks(job.seed, e, job.sc.T, job.label_slots)
+        rows, m = label_episode(sim, policy, planner, encoder, env_seed, picks, job.decisions)
+        parts.append(rows)
+        env_slots += int(picks[-1]) + 1
         model += m
-    return {"rows": join_rows(parts, job.decisions), "env_slots": env_slots,
+    return {"rows": join_rows([p for p in parts], job.decisions), "env_slots": env_slots,
             "planner_slots": model}  # fmt: skip
 
 

@@ -105,15 +105,12 @@ class ExpertConfig(LearnerConfig):
     validation_first: int = 1000
     shard: int = 200  # collection episodes per unit of work (a checkpoint after each)
     workers: int = 1  # collection processes (labels identical for any number)
-    # collection episodes of a shard played in lockstep, their labelled slots scored in one
-    # planner batch (labels identical for any number; docs/expert.md "The labels' cost")
-    batch_episodes: int = 1
     engine: str = "local"  # "local" (processes) or "ray"
 
     def validate(self) -> None:
         super().validate()
         for key in ("rounds", "layouts", "label_slots", "horizon", "hidden", "members", "epochs",
-                    "shard", "workers", "batch_episodes"):  # fmt: skip
+                    "shard", "workers"):  # fmt: skip
             _int_at_least(key, getattr(self, key), 1)
         _int_at_least("mc", self.mc, 2)
         _int_at_least("window", self.window, 0)
@@ -448,8 +445,7 @@ class ExpertTrainer:
         S = self.streams
         jobs = [ShardJob(self.sc, self.seed, b, [S.train_seed(self.seed, e) for e in b],
                          [S.collect_rules_rng(self.seed, e) for e in b], self.decisions,
-                         cfg.label_slots, cfg.horizon, cfg.mc, pop, pos, build,
-                         cfg.batch_episodes)
+                         cfg.label_slots, cfg.horizon, cfg.mc, pop, pos, build)
                 for b in blocks]  # fmt: skip
         out = _join(self.engine.map(jobs), self.decisions)
         self.state["current"].append(out["rows"])

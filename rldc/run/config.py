@@ -329,7 +329,6 @@ ADDED: dict[tuple[str, str], Any] = {
     ("qmix", "order"): "simultaneous",
     ("mappo", "order"): "simultaneous",
     ("expert", "prune"): False,
-    ("expert", "batch_episodes"): 1,
 }
 
 

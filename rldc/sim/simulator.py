@@ -114,10 +114,6 @@ class Simulator:
         #: False: a ``requests`` override skips the demand draw instead of advancing the
         #: generator past it (``demand.draw``); for batches whose every slot's requests are given.
         self.draw_under_override = True
-        #: None: the rows are one batch. A list of row counts: the rows are blocks, each the
-        #: batch of another episode (``RolloutPlanner.gains_many``), whose fixed-seed tie-breaks
-        #: are drawn per block (``rldc.algos.advantage.rule_draws``).
-        self.row_blocks: list[int] | None = None
         self.seed(seed)
         self.reset()
 
@@ -230,12 +226,8 @@ class Simulator:
         self.refresh()
         return self.observe()
 
-    def set_devices(self, pos: FloatArray, gains: tuple[FloatArray, FloatArray] | None = None
-                    ) -> None:  # fmt: skip
-        """Place the K IoT devices at ``pos`` (B,K,2), horizontal m; static within an episode.
-        ``gains``: their (gain_F, gain_L) (B,K), when the caller has them from an earlier
-        placement of the same positions (elementwise, so the same values; the path loss is
-        most of the cost)."""
+    def set_devices(self, pos: FloatArray) -> None:
+        """Place the K IoT devices at ``pos`` (B,K,2), horizontal m; static within an episode."""
         sc, B = self.sc, self.B
         pos = np.asarray(pos, dtype=np.float64)
         if pos.shape != (B, self.K, 2):
@@ -246,7 +238,12 @@ class Simulator:
         cell = np.floor((pos - self.o) / sc.q).astype(np.int64)  # on the UAVs' lattice (D16)
         inside = ((cell >= 0) & (cell < self.Gc)).all(axis=-1)
         self.device_cell = np.where(inside, cell[..., 0] * self.Gc + cell[..., 1], -1)
-        self.gain_F, self.gain_L = self.device_gains(pos) if gains is None else gains
+        centre_h = np.hypot(*np.moveaxis(pos - (self.o + (cell + 0.5) * sc.q), -1, 0))
+        pl = dict(
+            f_c=sc.f_c, a=sc.los_a, b=sc.los_b, eta_los_db=sc.eta_los_db, eta_nlos_db=sc.eta_nlos_db
+        )
+        self.gain_F = physics.db_to_gain(physics.air_to_ground_path_loss_db(centre_h, sc.H_F, **pl))
+        self.gain_L = physics.db_to_gain(physics.air_to_ground_path_loss_db(centre_h, sc.H_L, **pl))
         bidx = np.arange(B)[:, None]
         G2 = self.Gc**2
         flat = (bidx * G2 + self.device_cell)[inside]
@@ -259,20 +256,6 @@ class Simulator:
         self._dev_inside = None if inside.all() else inside
         self._dev_req = bidx * G2 + np.maximum(self.device_cell, 0)  # for cell_requests
         self.st.boff_K = np.repeat(np.arange(B) * self.st.n_srv, self.K)  # env offset of servers
-
-    def device_gains(self, pos: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Eq. (1)'s channel gains (gain_F, gain_L) of devices at ``pos`` (..., K, 2) to a
-        follower and a leader above the centre of each device's small cell (what
-        ``set_devices`` places; elementwise)."""
-        sc = self.sc
-        cell = np.floor((pos - self.o) / sc.q).astype(np.int64)
-        centre_h = np.hypot(*np.moveaxis(pos - (self.o + (cell + 0.5) * sc.q), -1, 0))
-        pl = dict(
-            f_c=sc.f_c, a=sc.los_a, b=sc.los_b, eta_los_db=sc.eta_los_db, eta_nlos_db=sc.eta_nlos_db
-        )
-        g_f = physics.db_to_gain(physics.air_to_ground_path_loss_db(centre_h, sc.H_F, **pl))
-        g_l = physics.db_to_gain(physics.air_to_ground_path_loss_db(centre_h, sc.H_L, **pl))
-        return g_f, g_l
 
     # ----------------------------------------------------------- observations
     def follower_cell(
