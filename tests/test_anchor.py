@@ -103,3 +103,43 @@ def test_anchored_decisions_follow_the_q_gap() -> None:
         for d in ("er", "lt", "ap", "td"):
             want = ref[d] if expect_rule else _last(obs[f"mask_{d}"])
             np.testing.assert_array_equal(actions[d], want, err_msg=f"{d} at margin {margin}")
+
+
+def test_each_decision_can_have_its_own_margin() -> None:
+    """A mapping of margins: the same Q gap (1 at the last valid action) overrides the rule
+    where the decision's margin is 0.5 and not where it is 2 (or where the mapping leaves the
+    decision out: 0, plain argmax); bad mappings are refused in one line."""
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=4)
+    sim = Simulator(sc, batch_size=2, seed=0)
+    fac = make_learner_factory({"learner": {"kind": "dqn", "hidden": [8]}, "seed": 0},
+                               np.random.default_rng(1), "cpu")  # fmt: skip
+
+    class Fixed:
+        def q_values(self, state, mask):
+            q = np.where(mask, 0.0, -np.inf)
+            np.put_along_axis(q, _last(mask)[..., None], 1.0, axis=-1)
+            return q
+
+        def act(self, state, mask, epsilon=0.0):
+            return _last(mask)
+
+    def _last(mask):
+        return mask.shape[-1] - 1 - np.argmax(mask[..., ::-1], axis=-1)
+
+    obs = sim.reset(seed=2)
+    ref, _ = Coordinator(sim, dict(GUIDE_RULES), None, rng=np.random.default_rng(7)).act(obs, 0.0)
+    learned = {d: "learn" for d in DECISIONS}
+    coord = Coordinator(sim, learned, fac, rng=np.random.default_rng(7), state_fn=fac.state_fn,
+                        anchor={"er": 2.0, "lt": 0.5, "ap": 2.0})  # fmt: skip
+    assert coord.anchors == {"er": 2.0, "lt": 0.5, "ap": 2.0, "dc": 0.0, "ft": 0.0, "td": 0.0}
+    assert coord.anchor == 2.0
+    coord.learners = {d: Fixed() for d in coord.learners}
+    actions, _ = coord.act(obs, 0.0)
+    for d in ("er", "ap"):
+        np.testing.assert_array_equal(actions[d], ref[d], err_msg=d)
+    for d in ("lt", "td"):
+        np.testing.assert_array_equal(actions[d], _last(obs[f"mask_{d}"]), err_msg=d)
+    for bad, msg in (({"lt": -1.0}, r"^learner\.explore\.anchor=-1\.0: must be"),
+                     ({"zz": 1.0}, r"^learner\.explore\.anchor: \['zz'\] are not learned")):
+        with pytest.raises(ValueError, match=msg):
+            Coordinator(sim, learned, fac, rng=np.random.default_rng(7), anchor=bad)

@@ -551,3 +551,53 @@ def test_a_pruned_run_saves_and_plays_the_heads_it_kept(tmp_path: Path, monkeypa
 def test_prune_needs_validation_episodes() -> None:
     with pytest.raises(ValueError, match=r"^validation_episodes=0: must be >= 1 with prune=true"):
         X.ExpertConfig(prune=True, margins=[0.0], validation_episodes=0).validate()
+
+
+def test_decision_margins_choose_each_heads_margin_on_validation() -> None:
+    """learner.decision_margins: from the joint margin, each head's margin in `decisions` order
+    among the values, the others fixed (a made-up score: LT best at the joint margin 50, FT
+    at 200; a tie keeps the margin already chosen)."""
+    cfg = X.ExpertConfig(decisions=["lt", "ft"], margins=[50.0], decision_margins=[0.0, 200.0],
+                         validation_episodes=2)  # fmt: skip
+    tr = X.ExpertTrainer(cfg, {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, SC, S)
+    tr.esim = Simulator(SC, batch_size=1, seed=0)
+    heads = _heads(tr.esim, ("lt", "ft"))
+    lt = {0.0: 1.0, 50.0: 3.0, 200.0: 3.0}  # 200 ties 50: kept at 50
+    ft = {0.0: 0.0, 50.0: 1.0, 200.0: 2.0}
+    tried = []
+
+    def validate(ctx, h, m):
+        tried.append(dict(m))
+        return [lt[m["lt"]] + ft[m["ft"]]] * 2
+
+    tr._validate = validate
+    assert tr._decision_margins(None, heads, 50.0) == {"lt": 50.0, "ft": 200.0}
+    assert tried[0] == {"lt": 50.0, "ft": 50.0} and len(tried) == 5  # the start + 2 x 2
+
+
+def test_a_run_with_decision_margins_plays_and_records_them(tmp_path: Path, monkeypatch) -> None:
+    """A run with decision_margins (a made-up validation preferring FT's margin 0 and LT's 30):
+    the summary and TensorBoard's expert/margin_<d> hold each head's margin, and the run's
+    policy acts with them; bad values are refused in one line."""
+    from rldc.run.experiment import train
+
+    def validate(self, ctx, h, m):
+        m = m if isinstance(m, dict) else {d: m for d in h}
+        return [(m.get("lt") == 30.0) + (m.get("ft") == 0.0) * 0.5]
+
+    monkeypatch.setattr(X.ExpertTrainer, "_validate", validate)
+    c = json.loads(json.dumps(EXPERT))
+    c["learner"].update(rounds=1, margins=[20.0], decision_margins=[0.0, 30.0])
+    c["tensorboard"] = False
+    s = train(c, tmp_path / "run")
+    assert s["margin"] == 20.0 and s["decision_margins"] == {"lt": 30.0, "ft": 0.0}
+    assert s["history"][-1][f"{X.T_MARGIN}_lt"] == 30.0
+    tr = X.ExpertTrainer(X.ExpertConfig(**c["learner"] | {"kind": "expert"}),
+                         {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, SC, S)  # fmt: skip
+    tr.state.update(heads=torch.load(tmp_path / "run" / X.HEADS, weights_only=False),
+                    margin=s["margin"], margins=s["decision_margins"])  # fmt: skip
+    pol, _ = tr.policy(Simulator(SC, batch_size=1, seed=0))
+    assert pol.anchors["lt"] == 30.0 and pol.anchors["ft"] == 0.0
+    for bad in ([-1.0], "x", [float("nan")]):
+        with pytest.raises(ValueError, match=r"^decision_margins="):
+            X.ExpertConfig(decision_margins=bad).validate()

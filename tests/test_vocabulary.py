@@ -128,7 +128,7 @@ BAD = {  # one out-of-range value per setting of every learner kind (a group's: 
     "replay_ratio": 0.0, "target_tau": 0.0, "target_update_every": 0, "grad_clip": -1.0,
     "huber_delta": 0.0, "double": "yes", "dueling": 2, "reward_scale": float("nan"),
     "storage": "disk", "view": -1, "reward_norm": "max", "checkpoint_replay": "no",
-    "order": "both", "prune": "yes",
+    "order": "both", "prune": "yes", "decision_margins": [-1.0],
     "heads": "", "start": "", "demo_weight": -1.0, "demo_margin": 0.0,
     "rounds": 0, "layouts": 0, "label_slots": 0, "decisions": ["er"], "horizon": 0, "mc": 1,
     "teacher": "oracle", "window": -1, "members": 0, "epochs": 0, "margins": [-1.0],

@@ -88,7 +88,7 @@ class Coordinator:
         rewards: Mapping[str, str] | str = "paper",
         state_fn: StateFn = printed_states,
         guide: Mapping[str, str] | None = None,
-        anchor: float = 0.0,
+        anchor: float | Mapping[str, float] = 0.0,
     ) -> None:
         unknown = sorted(set(sources) - set(DECISIONS))
         if unknown:
@@ -129,21 +129,27 @@ class Coordinator:
         for d, rule in self.guide.items():
             if rule not in RULES[d]:
                 raise ValueError(f"guide.{d}={rule!r}: must be one of {sorted(RULES[d])}")
-        if not (isinstance(anchor, int | float) and math.isfinite(anchor) and anchor >= 0.0):
-            raise ValueError(
-                f"learner.explore.anchor={anchor!r}: must be a finite number >= 0 (0: off)"
-            )
         # Anchored acting (residual over the guide rule): keep the rule's action unless the
-        # learned Q of the best valid action beats the rule's by more than ``anchor``.
-        self.anchor = float(anchor)
-        if self.anchor > 0.0:
-            for d in self.learners:
-                if d not in self.guide:
-                    raise ValueError(
-                        f"learner.explore.anchor needs a guide rule for decision {d!r}"
-                    )
-                if not callable(getattr(self.learners[d], "q_values", None)):
-                    raise ValueError(f"learner.explore.anchor: the {d} learner has no q_values")
+        # learned Q of the best valid action beats the rule's by more than ``anchor``; a mapping
+        # gives each learned decision its own margin (a decision it leaves out: 0, off).
+        scalar = not isinstance(anchor, Mapping)
+        per = {d: anchor for d in self.learners} if scalar else dict(anchor)
+        for m in [anchor] if scalar else per.values():
+            if not (isinstance(m, int | float) and math.isfinite(m) and m >= 0.0):
+                raise ValueError(
+                    f"learner.explore.anchor={m!r}: must be a finite number >= 0 (0: off)"
+                )
+        unknown = sorted(set(per) - set(self.learners))
+        if unknown:
+            raise ValueError(f"learner.explore.anchor: {unknown} are not learned decisions")
+        self.anchors = {d: float(per.get(d, 0.0)) for d in self.learners}
+        # the margin reported (evaluation's "anchor"): the scalar, or the largest of a mapping
+        self.anchor = float(anchor) if scalar else max(self.anchors.values(), default=0.0)
+        for d in (d for d, m in self.anchors.items() if m > 0.0):
+            if d not in self.guide:
+                raise ValueError(f"learner.explore.anchor needs a guide rule for decision {d!r}")
+            if not callable(getattr(self.learners[d], "q_values", None)):
+                raise ValueError(f"learner.explore.anchor: the {d} learner has no q_values")
         self._pending: dict[str, np.ndarray] | None = None  # since_placement AP decisions
         self._pending_f: dict[str, tuple] = {}  # follower transitions awaiting their next state
         self._cache: tuple[dict, dict] | None = None
@@ -238,10 +244,10 @@ class Coordinator:
         if self.sources[d] != "learn":
             return RULES[d][self.sources[d]](self.sim, obs, self.rng)
         mask = obs[f"mask_{d}"]
-        if self.anchor > 0.0:
+        if self.anchors[d] > 0.0:
             rule = RULES[d][self.guide[d]](self.sim, obs, self.rng)
             q = self.learners[d].q_values(states[d], mask)
-            a = anchored_choice(q, rule, self.anchor)
+            a = anchored_choice(q, rule, self.anchors[d])
             self._deviate[d] = float((a != rule).mean())
             if epsilon > 0.0:
                 explore = self.rng.random(a.shape) < epsilon

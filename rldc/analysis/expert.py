@@ -17,7 +17,7 @@ from rldc.run.stats import mean_ci
 
 __all__ = [
     "COLUMNS", "DQFD_COLUMNS", "dqfd_rows", "expert_rows", "export_start", "recipe_line",
-    "TARGETS", "off_rule", "refit_pooled", "round_rows", "write_csv",
+    "TARGETS", "off_rule", "rechoose_margins", "refit_pooled", "round_rows", "write_csv",
 ]  # fmt: skip
 
 #: Per-seed columns: bit/J means over the evaluation episodes; ``ratio`` the mean of per-episode
@@ -180,6 +180,50 @@ def refit_pooled(
             "layouts": layouts, "mse": mse[decision], "validation": val, "margin": margin,
             "ratio": float(r.mean()), "ratio_ci95": mean_ci(r.tolist()).ci95,
             "ratio_of_means": float(v.mean() / g.mean()), "values": v.tolist()}  # fmt: skip
+
+
+def rechoose_margins(
+    run: str | Path, values: Sequence[float], *, episodes: int | None = None
+) -> dict[str, Any]:  # fmt: skip
+    """A finished ``learner=expert`` run's heads with each head's margin chosen again among
+    ``values`` (``learner.decision_margins``: the trainer's own search, from the run's joint
+    margin, on the run's validation episodes), then played on the run's test episodes
+    0..``episodes``-1 (default: all of them) against the run's greedy values there. Returns
+    the joint margin, each head's, the run's own test ratio and the new one (mean of
+    per-episode ratios, interval over episodes, ratio of means) and the test values."""
+    from rldc.learners.distilled import load_heads
+    from rldc.learners.expert import ExpertConfig, ExpertTrainer, make_policy
+    from rldc.run import seeds as S
+    from rldc.run.config import scenario_from_cfg
+    from rldc.run.evaluation import evaluate, run_config
+    from rldc.sim.simulator import Simulator
+
+    s, c = _summary(Path(run)), run_config(run)
+    g = np.asarray(s["greedy_ee"])
+    n = g.size if episodes is None else int(episodes)
+    if not 1 <= n <= g.size:
+        raise ValueError(f"episodes={episodes!r}: must be in [1, {g.size}] (the run's test)")
+    cfg = ExpertConfig(**{**c["learner"], "kind": "expert", "decision_margins": list(values)})
+    cfg.validate()
+    tr = ExpertTrainer(cfg, c, scenario_from_cfg(c), S)
+    tr.esim = Simulator(scenario_from_cfg(c), batch_size=1, seed=0)
+
+    class _Ctx:  # the run system's evaluation, as refit_pooled plays it
+        @staticmethod
+        def evaluate(pol: Any, rngs: dict, k: int, first: int) -> list[dict[str, float]]:
+            return [{"ee_mean": x} for x in evaluate(tr.esim, pol, k, rngs, first)]
+
+    heads = load_heads(run)
+    per = tr._decision_margins(_Ctx, heads, float(s["margin"]))
+    rng = S.rules_rng(tr.seed)
+    v = np.asarray(evaluate(tr.esim, make_policy(tr.esim, heads, tr.sources, per, rng), n,
+                            {"rules": rng}, 0))  # fmt: skip
+    r, own = v / g[:n], np.asarray(s["eval_ee"])[:n] / g[:n]
+    return {"run": str(run), "seed": s["seed"], "margin": s["margin"], "decision_margins": per,
+            "own_ratio": float(own.mean()), "ratio": float(r.mean()),
+            "ratio_ci95": mean_ci(r.tolist()).ci95,
+            "ratio_of_means": float(v.mean() / g[:n].mean()), "episodes": n,
+            "values": v.tolist()}  # fmt: skip
 
 
 def export_start(run: str | Path, out: str | Path) -> Path:

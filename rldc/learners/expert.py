@@ -102,6 +102,9 @@ class ExpertConfig(LearnerConfig):
     # after the margin: drop each head whose decision plays no better than greedy's rule on the
     # validation episodes (in `decisions` order; then the margin is chosen again)
     prune: bool = False
+    # then each kept head's own margin, in `decisions` order, among these values and the margin
+    # chosen (the others fixed), on the validation episodes; []: one margin for every head
+    decision_margins: list[float] = field(default_factory=list)
     validation_first: int = 1000
     shard: int = 200  # collection episodes per unit of work (a checkpoint after each)
     workers: int = 1  # collection processes (labels identical for any number)
@@ -128,6 +131,14 @@ class ExpertConfig(LearnerConfig):
         if len(m) > 1 and self.validation_episodes < 1:
             _bad("validation_episodes", self.validation_episodes,
                  ">= 1 when several margins are to be chosen from")  # fmt: skip
+        dm = self.decision_margins
+        if not isinstance(dm, list):
+            _bad("decision_margins", dm, "a list of numbers >= 0 (bit/J over the horizon)")
+        for v in dm:
+            _real("decision_margins", v, lambda x: x >= 0.0, "a list of numbers >= 0 (bit/J)")
+        if dm and self.validation_episodes < 1:
+            _bad("validation_episodes", self.validation_episodes,
+                 ">= 1 with decision_margins")  # fmt: skip
         _bool("prune", self.prune)
         if self.prune and self.validation_episodes < 1:
             _bad("validation_episodes", self.validation_episodes, ">= 1 with prune=true")
@@ -160,11 +171,12 @@ def learned_sources(algo: dict[str, Any], decisions: list[str]) -> dict[str, str
     return out
 
 
-def make_policy(sim: Any, heads: dict[str, Any], sources: dict[str, str], margin: float,
-                rng: np.random.Generator) -> Any:  # fmt: skip
+def make_policy(sim: Any, heads: dict[str, Any], sources: dict[str, str],
+                margin: float | dict[str, float], rng: np.random.Generator) -> Any:  # fmt: skip
     """The expert policy on ``sim``: greedy's rules, and for each decision with a head its
-    anchored argmax over greedy's action (margin 0: the argmax). No heads: the greedy policy
-    (round 0). Reads the observation only: the DQN features and the rule block."""
+    anchored argmax over greedy's action (margin 0: the argmax; a dict: each head's own
+    margin). No heads: the greedy policy (round 0). Reads the observation only: the DQN
+    features and the rule block."""
     from rldc.algos.advantage import rule_block
     from rldc.algos.coordinator import Coordinator
     from rldc.envs.features import EncoderCache
@@ -180,7 +192,7 @@ def make_policy(sim: Any, heads: dict[str, Any], sources: dict[str, str], margin
     learned = any(v == "learn" for v in src.values())
     return Coordinator(
         sim, src, (lambda dec, s: heads[dec.name]) if learned else None, rng=rng,
-        state_fn=state_fn, anchor=float(margin),
+        state_fn=state_fn, anchor=dict(margin) if isinstance(margin, dict) else float(margin),
     )  # fmt: skip
 
 
@@ -191,7 +203,7 @@ def _greedy(d: str) -> str:
 
 
 def build_policy(
-    heads: dict[str, dict], sources: dict[str, str], margin: float, sim: Any,
+    heads: dict[str, dict], sources: dict[str, str], margin: float | dict[str, float], sim: Any,
     rng: np.random.Generator,
 ) -> Any:  # fmt: skip
     """:func:`make_policy` from the heads' state dicts (what a collection worker receives)."""
@@ -404,7 +416,11 @@ class ExpertTrainer:
     def policy(self, sim: Any) -> tuple[Any, dict[str, np.random.Generator]]:
         heads = heads_from_state(self.state["heads"])
         rng = self.streams.rules_rng(self.seed)
-        return make_policy(sim, heads, self.sources, self.state["margin"], rng), {"rules": rng}
+        return make_policy(sim, heads, self.sources, self._margin(), rng), {"rules": rng}
+
+    def _margin(self) -> float | dict[str, float]:
+        """The acting margin: one for every head, or each head's (``decision_margins``)."""
+        return self.state.get("margins") or self.state["margin"]
 
     def _greedy_policy(self, sim: Any) -> tuple[Any, dict[str, np.random.Generator]]:
         rng = self.streams.rules_rng(self.seed)
@@ -439,7 +455,7 @@ class ExpertTrainer:
         episodes = list(range(lo, min(lo + cfg.shard, (r + 1) * cfg.layouts)))
         blocks = [b.tolist() for b in np.array_split(episodes, cfg.workers) if b.size]
         heads = self.state["heads"]
-        build = (functools.partial(build_policy, heads, self.sources, self.state["margin"])
+        build = (functools.partial(build_policy, heads, self.sources, self._margin())
                  if heads else None)  # fmt: skip
         pop, pos = TEACHERS[cfg.teacher]
         S = self.streams
@@ -484,6 +500,10 @@ class ExpertTrainer:
         if cfg.prune:
             heads, st["margin"], kept = self._prune(ctx, heads, st["margin"])
             scalars.update({f"{T_KEPT}_{d}": float(k) for d, k in kept.items()})
+        st["margins"] = None
+        if cfg.decision_margins and heads:
+            st["margins"] = self._decision_margins(ctx, heads, st["margin"])
+            scalars.update({f"{T_MARGIN}_{d}": m for d, m in st["margins"].items()})
         st["heads"] = {d: h.state_dict() for d, h in heads.items()}
         save_heads(st["heads"], ctx.out / HEADS)
         values = self._test(ctx)
@@ -499,7 +519,8 @@ class ExpertTrainer:
         st["history"].append({"round": r + 1, "wall_s": ctx.wall(), **scalars})
         return {"ee": mean, "round": float(r + 1)}
 
-    def _validate(self, ctx: Any, heads: dict[str, Any], m: float) -> list[float]:
+    def _validate(self, ctx: Any, heads: dict[str, Any], m: float | dict[str, float]
+                  ) -> list[float]:  # fmt: skip
         """E^effi (bit/J) of the policy of ``heads`` at margin ``m`` on the validation episodes."""
         cfg = self.cfg
         rng = self.streams.rules_rng(self.seed)
@@ -512,6 +533,22 @@ class ExpertTrainer:
         if len(cfg.margins) == 1:
             return float(cfg.margins[0])
         return choose_margin(lambda m: self._validate(ctx, heads, m), cfg.margins)[0]
+
+    def _decision_margins(self, ctx: Any, heads: dict[str, Any], margin: float
+                          ) -> dict[str, float]:  # fmt: skip
+        """``learner.decision_margins``: each head's margin in turn (``decisions`` order), the
+        others fixed, among those values; the joint ``margin`` kept unless one plays better."""
+        per = {d: float(margin) for d in heads}
+        best = float(np.mean(self._validate(ctx, heads, per)))
+        for d in (d for d in self.decisions if d in heads):
+            for m in self.cfg.decision_margins:
+                trial = {**per, d: float(m)}
+                if trial == per:
+                    continue
+                v = float(np.mean(self._validate(ctx, heads, trial)))
+                if v > best:  # ties keep the margin already chosen
+                    per, best = trial, v
+        return per
 
     def _prune(self, ctx: Any, heads: dict[str, Any], margin: float
                ) -> tuple[dict[str, Any], float, dict[str, bool]]:  # fmt: skip
@@ -553,6 +590,7 @@ class ExpertTrainer:
             "planner_slots": st["planner_slots"],
             "rounds": len(st["eval_history"]),
             "margin": st["margin"],
+            "decision_margins": st.get("margins"),  # each head's margin, or None: "margin"
             "heads": HEADS if st["heads"] else None,  # learner=distilled learner.heads=<run>
             "labels": LABELS if st["rounds"] else None,  # learner=dqfd learner.start=<run>
             "wall_by_phase_s": st["walls"],

@@ -329,6 +329,7 @@ ADDED: dict[tuple[str, str], Any] = {
     ("qmix", "order"): "simultaneous",
     ("mappo", "order"): "simultaneous",
     ("expert", "prune"): False,
+    ("expert", "decision_margins"): [],
 }
 
 
