@@ -601,3 +601,21 @@ def test_a_run_with_decision_margins_plays_and_records_them(tmp_path: Path, monk
     for bad in ([-1.0], "x", [float("nan")]):
         with pytest.raises(ValueError, match=r"^decision_margins="):
             X.ExpertConfig(decision_margins=bad).validate()
+
+
+def test_rechoose_margins_replays_the_runs_own_evaluation(tmp_path: Path) -> None:
+    """rechoose_margins with the run's own margin as the only value keeps it for every head
+    and plays the run's own test values (an oracle: the run system's evaluation); a larger
+    value than any gap turns a head into greedy's rule."""
+    from rldc.analysis.expert import rechoose_margins
+    from rldc.run.experiment import train
+
+    c = json.loads(json.dumps(EXPERT))
+    c["learner"].update(rounds=1, margins=[20.0])
+    c["tensorboard"] = False
+    s = train(c, tmp_path / "run")
+    out = rechoose_margins(tmp_path / "run", [20.0])
+    assert out["decision_margins"] == {"lt": 20.0, "ft": 20.0}
+    assert out["values"] == s["eval_ee"] and out["ratio"] == pytest.approx(s["ratio_greedy"])
+    with pytest.raises(ValueError, match=r"^episodes=99: must be in \[1, "):
+        rechoose_margins(tmp_path / "run", [20.0], episodes=99)
