@@ -19,10 +19,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--values", type=float, nargs="+", required=True,
                     help="each head's candidate margins (bit/J over the horizon)")  # fmt: skip
     ap.add_argument("--episodes", type=int, help="test episodes 0..N-1 (default: the run's)")
+    ap.add_argument("--validation", type=int, help="validation episodes (default: the run's)")
     args = ap.parse_args(argv)
     for run in args.runs:
         try:
-            out = rechoose_margins(run, args.values, episodes=args.episodes)
+            out = rechoose_margins(
+                run, args.values, episodes=args.episodes, validation_episodes=args.validation
+            )
         except (ValueError, OSError) as err:
             print(f"expert_margins: {err}", file=sys.stderr)
             return 2

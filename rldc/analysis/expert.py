@@ -183,12 +183,14 @@ def refit_pooled(
 
 
 def rechoose_margins(
-    run: str | Path, values: Sequence[float], *, episodes: int | None = None
+    run: str | Path, values: Sequence[float], *, episodes: int | None = None,
+    validation_episodes: int | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """A finished ``learner=expert`` run's heads with each head's margin chosen again among
     ``values`` (``learner.decision_margins``: the trainer's own search, from the run's joint
     margin, on the run's validation episodes), then played on the run's test episodes
-    0..``episodes``-1 (default: all of them) against the run's greedy values there. Returns
+    0..``episodes``-1 (default: all of them) against the run's greedy values there;
+    ``validation_episodes`` replaces the run's count (from its ``validation_first``). Returns
     the joint margin, each head's, the run's own test ratio and the new one (mean of
     per-episode ratios, interval over episodes, ratio of means) and the test values."""
     from rldc.learners.distilled import load_heads
@@ -203,7 +205,10 @@ def rechoose_margins(
     n = g.size if episodes is None else int(episodes)
     if not 1 <= n <= g.size:
         raise ValueError(f"episodes={episodes!r}: must be in [1, {g.size}] (the run's test)")
-    cfg = ExpertConfig(**{**c["learner"], "kind": "expert", "decision_margins": list(values)})
+    over = {"decision_margins": list(values)}
+    if validation_episodes is not None:
+        over["validation_episodes"] = validation_episodes
+    cfg = ExpertConfig(**{**c["learner"], "kind": "expert", **over})
     cfg.validate()
     tr = ExpertTrainer(cfg, c, scenario_from_cfg(c), S)
     tr.esim = Simulator(scenario_from_cfg(c), batch_size=1, seed=0)
