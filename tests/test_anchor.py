@@ -139,7 +139,26 @@ def test_each_decision_can_have_its_own_margin() -> None:
         np.testing.assert_array_equal(actions[d], ref[d], err_msg=d)
     for d in ("lt", "td"):
         np.testing.assert_array_equal(actions[d], _last(obs[f"mask_{d}"]), err_msg=d)
-    for bad, msg in (({"lt": -1.0}, r"^learner\.explore\.anchor=-1\.0: must be"),
-                     ({"zz": 1.0}, r"^learner\.explore\.anchor: \['zz'\] are not learned")):
+    for bad, msg in (
+        ({"lt": -1.0}, r"^learner\.explore\.anchor=-1\.0: must be"),
+        ({"zz": 1.0}, r"^learner\.explore\.anchor: \['zz'\] are not learned"),
+    ):
         with pytest.raises(ValueError, match=msg):
             Coordinator(sim, learned, fac, rng=np.random.default_rng(7), anchor=bad)
+
+
+def test_a_margin_for_a_decision_the_scenario_fixes_is_unused() -> None:
+    """With no swarm and absent leaders the scenario fixes LT and DC to rules: a mapping that
+    names them (the expert's heads of every learned decision) is accepted and unused, as a
+    scalar is; a decision the caller does not learn is still refused."""
+    sc = Scenario(M=2, N=4, K=60, W=900.0, T=4, no_swarm=True)
+    sim = Simulator(sc, batch_size=1, seed=0)
+    fac = make_learner_factory({"learner": {"kind": "dqn", "hidden": [8]}, "seed": 0},
+                               np.random.default_rng(1), "cpu")  # fmt: skip
+    learned = {d: "learn" for d in DECISIONS}
+    coord = Coordinator(sim, learned, fac, rng=np.random.default_rng(7), state_fn=fac.state_fn,
+                        anchor={"lt": 1.0, "dc": 2.0, "ft": 0.5})  # fmt: skip
+    assert "lt" not in coord.learners and coord.anchors == {"ft": 0.5}
+    with pytest.raises(ValueError, match=r"^learner\.explore\.anchor: \['lt'\] are not learned"):
+        Coordinator(sim, {**learned, "lt": "greedy"}, fac, rng=np.random.default_rng(7),
+                    state_fn=fac.state_fn, anchor={"lt": 1.0})  # fmt: skip

@@ -99,6 +99,7 @@ class Coordinator:
         self.sources = {d: sources.get(d, "learn") for d in DECISIONS}
         for d, src in self.sources.items():
             check_source(d, src)
+        asked = {d for d, src in self.sources.items() if src == "learn"}  # as the caller asked
         if sim.sc.no_swarm:
             # No swarm: there is no clustering or delegation to decide.
             for d, rule in (("dc", "stay"), ("td", "never")):
@@ -139,7 +140,9 @@ class Coordinator:
                 raise ValueError(
                     f"learner.explore.anchor={m!r}: must be a finite number >= 0 (0: off)"
                 )
-        unknown = sorted(set(per) - set(self.learners))
+        # a decision the scenario leaves to a fixed rule (no swarm, absent leaders) has no
+        # learner: its margin is unused, as a scalar's is
+        unknown = sorted(set(per) - asked)
         if unknown:
             raise ValueError(f"learner.explore.anchor: {unknown} are not learned decisions")
         self.anchors = {d: float(per.get(d, 0.0)) for d in self.learners}
