@@ -42,6 +42,9 @@ def test_rows_by_hand(tmp_path: Path) -> None:
     assert r["captured"] == 5.0 and r["greedy_captured"] == 7.5 and r["curve"] == "100 250"
     # t(0.975, 1) = 12.706; per-episode ratios 0.5 and 3.0: se = 2.5 / 2 = 1.25
     assert r["ratio_ci95"] == pytest.approx(12.706 * 1.25, rel=1e-3)
+    walls = {"collect": 3.0, "fit": 5.0, "evaluate": 9.0}  # learner=expert's phases
+    (ex,) = paired_rows([_run(tmp_path, "ex", [1.0], [1.0], wall_by_phase_s=walls)])
+    assert ex["slots_per_s"] == 100.0  # 800 / (3 + 5) s: the fit trains, evaluation does not
 
 
 def test_variant_names_and_lines(tmp_path: Path) -> None:

@@ -62,7 +62,8 @@ def paired_rows(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
             raise ValueError(f"{run}: eval_ee ({v.size}) and greedy_ee ({g.size}) differ")
         r = v / g
         walls = s.get("wall_by_phase_s", {})
-        train_wall = float(walls.get("collect", 0.0)) + float(walls.get("update", 0.0))
+        # the update phase is "update" (mappo, qmix) or "fit" (expert)
+        train_wall = sum(float(walls.get(k, 0.0)) for k in ("collect", "update", "fit"))
         rec, grec = s.get("eval_record", {}), s.get("greedy_record", {})
         rows.append({
             "variant": variant(s), "seed": s.get("seed"), "ee": float(v.mean()),
