@@ -575,6 +575,16 @@ def test_decision_margins_choose_each_heads_margin_on_validation() -> None:
     assert tried[0] == {"lt": 50.0, "ft": 50.0} and len(tried) == 5  # the start + 2 x 2
 
 
+def test_per_head_margins_skip_a_head_whose_decision_a_rule_plays() -> None:
+    """Each head's margin with FT's decision given to greedy's rule (an evaluation's algo
+    override): the FT head and its margin are unused, as with one margin for every head."""
+    sim = Simulator(SC, batch_size=1, seed=0)
+    heads = _heads(sim, ("lt", "ft"))
+    sources = X.learned_sources({"name": "rldc", "ft": "greedy"}, ["lt", "ft"])
+    pol = X.make_policy(sim, heads, sources, {"lt": 30.0, "ft": 0.0}, np.random.default_rng(0))
+    assert pol.anchors == {"lt": 30.0} and pol.sources["ft"] == "greedy"
+
+
 def test_a_run_with_decision_margins_plays_and_records_them(tmp_path: Path, monkeypatch) -> None:
     """A run with decision_margins (a made-up validation preferring FT's margin 0 and LT's 30):
     the summary and TensorBoard's expert/margin_<d> hold each head's margin, and the run's

@@ -190,9 +190,12 @@ def make_policy(sim: Any, heads: dict[str, Any], sources: dict[str, str],
                 for d, x in out.items()}  # fmt: skip
 
     learned = any(v == "learn" for v in src.values())
+    # a head whose decision a rule plays (load_run(algo={d: rule})) has no margin to use
+    anchor = ({d: m for d, m in margin.items() if src.get(d) == "learn"}
+              if isinstance(margin, dict) else float(margin))  # fmt: skip
     return Coordinator(
         sim, src, (lambda dec, s: heads[dec.name]) if learned else None, rng=rng,
-        state_fn=state_fn, anchor=dict(margin) if isinstance(margin, dict) else float(margin),
+        state_fn=state_fn, anchor=anchor,
     )  # fmt: skip
 
 
