@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError, OSError) as err:
         print(f"marl_table: {err}", file=sys.stderr)
         return 2
-    rows.sort(key=lambda r: (r["variant"], r["env_slots"], r["seed"]))
+    # a run without a recorded seed sorts first in its variant, not as a TypeError against ints
+    rows.sort(key=lambda r: (r["variant"], r["env_slots"], r["seed"] is not None, r["seed"] or 0))
     print("| " + " | ".join(SHOWN) + " |")
     print("|" + "---|" * len(SHOWN))
     for r in rows:

@@ -140,7 +140,7 @@ def test_each_decision_can_have_its_own_margin() -> None:
     for d in ("lt", "td"):
         np.testing.assert_array_equal(actions[d], _last(obs[f"mask_{d}"]), err_msg=d)
     for bad, msg in (
-        ({"lt": -1.0}, r"^learner\.explore\.anchor=-1\.0: must be"),
+        ({"lt": -1.0}, r"^learner\.explore\.anchor\.lt=-1\.0: must be"),
         ({"zz": 1.0}, r"^learner\.explore\.anchor: \['zz'\] are not learned"),
     ):
         with pytest.raises(ValueError, match=msg):

@@ -4,6 +4,7 @@ never sees its held-out rows, argmax acting, exact resume mid-round, bad setting
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -23,6 +24,7 @@ from rldc.learners import expert as X
 from rldc.learners.distilled import AdvantageHead
 from rldc.model.scenario import Scenario
 from rldc.run import seeds as S
+from rldc.run.config import ConfigError
 from rldc.sim.simulator import Simulator
 
 from .conftest import REPO
@@ -476,6 +478,10 @@ def test_rldc_eval_of_an_expert_run_plays_the_runs_own_evaluation(tmp_path: Path
     run = train(c, tmp_path / "run")
     out = evaluate_run(tmp_path / "run")
     assert out["eval_ee"] == run["eval_ee"] and out["checkpoint_episode"] is None
+    before = sorted(p.name for p in (tmp_path / "run").iterdir())
+    with pytest.raises(ConfigError, match=r"^anchor=0\.3: only a slot learner's run"):
+        evaluate_run(tmp_path / "run", anchor=0.3)  # the expert acts with its own margins
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == before
 
 
 def test_choose_margin_takes_the_highest_mean_and_the_first_of_ties() -> None:
@@ -573,6 +579,26 @@ def test_decision_margins_choose_each_heads_margin_on_validation() -> None:
     tr._validate = validate
     assert tr._decision_margins(None, heads, 50.0) == {"lt": 50.0, "ft": 200.0}
     assert tried[0] == {"lt": 50.0, "ft": 50.0} and len(tried) == 5  # the start + 2 x 2
+
+
+def test_decision_margins_skip_a_decision_the_scenario_fixes() -> None:
+    """No swarm fixes DC to greedy's ``stay``: its head never acts, so its margin is not
+    searched (no validation spent on it); FT's is."""
+    sc = dataclasses.replace(SC, no_swarm=True)
+    cfg = X.ExpertConfig(decisions=["dc", "ft"], margins=[50.0], decision_margins=[0.0, 200.0],
+                         validation_episodes=2)  # fmt: skip
+    tr = X.ExpertTrainer(cfg, {"threads": 1, "seed": 0, "algo": {"name": "rldc"}}, sc, S)
+    tr.esim = Simulator(sc, batch_size=1, seed=0)
+    heads = _heads(tr.esim, ("dc", "ft"))
+    tried = []
+
+    def validate(ctx, h, m):
+        tried.append(dict(m))
+        return [m["ft"] + m["dc"]] * 2  # would move DC to 200 were it searched
+
+    tr._validate = validate
+    assert tr._decision_margins(None, heads, 50.0) == {"dc": 50.0, "ft": 200.0}
+    assert len(tried) == 3 and all(t["dc"] == 50.0 for t in tried)  # the start + FT's 2
 
 
 def test_per_head_margins_skip_a_head_whose_decision_a_rule_plays() -> None:

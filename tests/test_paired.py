@@ -83,3 +83,14 @@ def test_cli_writes_the_csv(tmp_path: Path) -> None:
     head, row = out.read_text().splitlines()[:2]
     assert head.startswith("variant,seed,ee,greedy,ratio")
     assert row.startswith("VDN M=3 N=9 K=500,0,200.0")
+
+
+def test_cli_sorts_runs_with_and_without_a_seed(tmp_path: Path) -> None:
+    """A summary without a seed (None) sorts first among its variant's, not as a TypeError."""
+    a = _run(tmp_path, "a", [100.0], [200.0], seed=1)
+    b = _run(tmp_path, "b", [300.0], [200.0], seed=None)
+    p = subprocess.run([sys.executable, str(ROOT / "scripts/marl_table.py"), str(a), str(b)],
+                       capture_output=True, text=True)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    table = [line for line in p.stdout.splitlines() if line.startswith("| VDN")]
+    assert [line.split(" | ")[1] for line in table] == ["None", "1"]

@@ -100,14 +100,7 @@ class Coordinator:
         for d, src in self.sources.items():
             check_source(d, src)
         asked = {d for d, src in self.sources.items() if src == "learn"}  # as the caller asked
-        if sim.sc.no_swarm:
-            # No swarm: there is no clustering or delegation to decide.
-            for d, rule in (("dc", "stay"), ("td", "never")):
-                self.sources[d] = rule
-        if sim.sc.leaders_absent:
-            # followers_only (docs/model.md D15): the leaders take no part; nothing to decide.
-            for d, rule in (("er", "never"), ("ap", "keep"), ("lt", "random")):
-                self.sources[d] = rule
+        self.sources.update(fixed_by_scenario(sim.sc))
         self.decisions = decisions_of(sim.sc)
         if any(s == "learn" for s in self.sources.values()) and learner_factory is None:
             raise ValueError("a learned decision needs a learner (learner.kind)")
@@ -135,10 +128,10 @@ class Coordinator:
         # gives each learned decision its own margin (a decision it leaves out: 0, off).
         scalar = not isinstance(anchor, Mapping)
         per = {d: anchor for d in self.learners} if scalar else dict(anchor)
-        for m in [anchor] if scalar else per.values():
+        for key, m in [("", anchor)] if scalar else [(f".{d}", m) for d, m in per.items()]:
             if not (isinstance(m, int | float) and math.isfinite(m) and m >= 0.0):
                 raise ValueError(
-                    f"learner.explore.anchor={m!r}: must be a finite number >= 0 (0: off)"
+                    f"learner.explore.anchor{key}={m!r}: must be a finite number >= 0 (0: off)"
                 )
         # a decision the scenario leaves to a fixed rule (no swarm, absent leaders) has no
         # learner: its margin is unused, as a scalar's is
@@ -393,6 +386,19 @@ class Coordinator:
             lr.load_state_dict(d["learners"][name])
         self.ap.load_state_dict(d["ap"])
         self._pending = d["pending"]
+
+
+def fixed_by_scenario(sc: Any) -> dict[str, str]:
+    """The decisions a scenario leaves to a fixed rule, whatever the algo asks: no swarm has no
+    clustering or delegation to decide (DC ``stay``, TD ``never``); with the leaders absent
+    (followers_only, docs/model.md D15) they take no part (ER ``never``, AP ``keep``, LT
+    ``random``)."""
+    fixed: dict[str, str] = {}
+    if sc.no_swarm:
+        fixed.update(dc="stay", td="never")
+    if sc.leaders_absent:
+        fixed.update(er="never", ap="keep", lt="random")
+    return fixed
 
 
 def anchored_choice(q: NDArray, rule: NDArray[np.int64], margin: float) -> NDArray[np.int64]:

@@ -129,7 +129,9 @@ def refit_pooled(
     runs' layouts are disjoint when their seeds differ), choose the margin on the validation
     episodes and play the test episodes 0..``episodes``-1 against greedy on the same episodes.
     ``target``: ``gain`` fits the labels' gains, ``shrunk`` each gain shrunk towards 0 (greedy's
-    action) by its SE, positive-part James-Stein per target: ``g max(0, 1 - s^2 / g^2)``.
+    action) by its SE bound ``s``, positive-part James-Stein per target: ``g max(0, 1 - s^2 /
+    g^2)``; ``s`` bounds the SE from above (:func:`rldc.algos.labels.relative_to_rule`), so the
+    shrinkage is conservative.
     Returns the rows and layouts pooled, the fit's (train, held-out) MSE, the validation mean
     E^effi per margin, the margin (:func:`rldc.learners.expert.choose_margin`, the learner's own
     choice), and the test's mean of per-episode ratios (with its interval over

@@ -50,7 +50,8 @@ def _parser() -> argparse.ArgumentParser:
         help="run=<run dir> (required); eval.episodes=N or episodes=N (>= 1, default: the "
         "run's eval.episodes); first=I (>= 0, default 0: the first evaluation episode); "
         "learner.explore.anchor=M or anchor=M (>= 0: act anchored on the greedy heuristic with "
-        "margin M; default: the run's); env=<choice> (a scenario of conf/env/); "
+        "margin M; default: the run's; a dqn or tabular run only); env=<choice> (a scenario "
+        "of conf/env/); "
         "env.<key>=<value> (any scenario parameter but T and no_swarm)",
     )
     return p

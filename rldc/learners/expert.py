@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from rldc.algos.coordinator import fixed_by_scenario
 from rldc.algos.labels import ShardJob, collect_shard, join_rows
 from rldc.learners.base import (
     LearnerConfig,
@@ -543,7 +544,8 @@ class ExpertTrainer:
         others fixed, among those values; the joint ``margin`` kept unless one plays better."""
         per = {d: float(margin) for d in heads}
         best = float(np.mean(self._validate(ctx, heads, per)))
-        for d in (d for d in self.decisions if d in heads):
+        fixed = fixed_by_scenario(self.esim.sc)  # their heads never act: nothing to choose
+        for d in (d for d in self.decisions if d in heads and d not in fixed):
             for m in self.cfg.decision_margins:
                 trial = {**per, d: float(m)}
                 if trial == per:

@@ -162,6 +162,14 @@ def load_run(
         lr = {**lr, "explore": {**lr["explore"], "anchor": anchor}}
     e = validate(dict(c, env={**c["env"], **env}, algo={**c["algo"], **(algo or {})}, learner=lr))
     _, payload = ckpt.load_checkpoint(run / CHECKPOINT, expect_meta=run_meta(c))
+    if anchor is not None and "coordinator" not in payload:
+        # a loop learner's policy (expert, mappo, qmix) does not read learner.explore.anchor:
+        # the override would be recorded in the result's name and change nothing
+        raise ConfigError(
+            f"anchor={anchor:g}: only a slot learner's run (learner=dqn or tabular) acts with "
+            f"learner.explore.anchor; this run is learner={c['learner'].get('kind')} "
+            "(an expert run's margins: scripts/expert_margins.py)"
+        )
     dev = resolve_device(c["device"] if device is None else device)
     try:
         if "coordinator" in payload:  # a slot learner's run (rldc.run.loop.EpisodeTrainer)
