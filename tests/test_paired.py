@@ -94,3 +94,21 @@ def test_cli_sorts_runs_with_and_without_a_seed(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     table = [line for line in p.stdout.splitlines() if line.startswith("| VDN")]
     assert [line.split(" | ")[1] for line in table] == ["None", "1"]
+
+
+def test_cli_merge_keeps_other_runs_rows_and_replaces_its_own(tmp_path: Path) -> None:
+    out = tmp_path / "t.csv"
+    script = [sys.executable, str(ROOT / "scripts/marl_table.py")]
+    a = _run(tmp_path, "a", [100.0], [200.0], seed=0, command="rldc-train a")
+    b = _run(tmp_path, "b", [300.0], [200.0], seed=0, command="rldc-train b")
+    assert subprocess.run([*script, str(a), "--csv", str(out)]).returncode == 0
+    (a / "summary.json").write_text((a / "summary.json").read_text().replace("100.0", "150.0"))
+    p = subprocess.run([*script, str(b), str(a), "--csv", str(out), "--merge"],
+                       capture_output=True, text=True)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    rows = out.read_text().splitlines()[1:]
+    assert len(rows) == 2 and sorted(r.split(",")[2] for r in rows) == ["150.0", "300.0"]
+    p = subprocess.run([*script, str(b), "--csv", str(out), "--merge"])
+    assert p.returncode == 0 and len(out.read_text().splitlines()) == 3  # a's row kept
+    p = subprocess.run([*script, str(b), "--merge"], capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr == "marl_table: --merge needs --csv\n"
