@@ -23,6 +23,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", help="run directories whose summary pairs with greedy")
     ap.add_argument("--csv", help=f"write the rows here (columns: {', '.join(COLUMNS)})")
+    ap.add_argument("--greedy", metavar="RUN",
+                    help="an algo=greedy run on the same evaluation episodes, to pair runs "
+                    "whose summary has no greedy_ee (learner=dqn, tabular)")  # fmt: skip
     ap.add_argument("--merge", action="store_true",
                     help="keep the --csv file's rows of other runs (a row of the same command "
                     "and seed is replaced)")  # fmt: skip
@@ -31,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         print("marl_table: --merge needs --csv", file=sys.stderr)
         return 2
     try:
-        rows = paired_rows(args.runs)
+        rows = paired_rows(args.runs, greedy=args.greedy)
         kept = _other_rows(Path(args.csv), rows) if args.merge else []
     except (ValueError, KeyError, OSError) as err:
         print(f"marl_table: {err}", file=sys.stderr)

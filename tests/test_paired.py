@@ -112,3 +112,27 @@ def test_cli_merge_keeps_other_runs_rows_and_replaces_its_own(tmp_path: Path) ->
     assert p.returncode == 0 and len(out.read_text().splitlines()) == 3  # a's row kept
     p = subprocess.run([*script, str(b), "--merge"], capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr == "marl_table: --merge needs --csv\n"
+
+
+def test_a_run_without_greedy_pairs_with_a_greedy_run(tmp_path: Path) -> None:
+    """A slot learner's summary (no greedy_ee) takes an algo=greedy run's eval_ee of the same
+    episodes; by hand: 300/200 and 100/400 -> ratio 0.875, ratio of means 400/600."""
+    dqn = _run(tmp_path, "dqn", [300.0, 100.0], [0.0, 0.0], learner={"kind": "dqn"})
+    s = json.loads((dqn / "summary.json").read_text())
+    del s["greedy_ee"]
+    (dqn / "summary.json").write_text(json.dumps(s))
+    g = tmp_path / "greedy"
+    g.mkdir()
+    (g / "summary.json").write_text(json.dumps({"algo": "greedy", "eval_ee": [200.0, 400.0]}))
+    (row,) = paired_rows([dqn], greedy=g)
+    assert row["ratio"] == pytest.approx(0.875) and row["ratio_of_means"] == pytest.approx(
+        400 / 600
+    )
+    with pytest.raises(ValueError, match="not paired with greedy"):
+        paired_rows([dqn])
+    with pytest.raises(ValueError, match="not a finished algo=greedy run"):
+        paired_rows([dqn], greedy=dqn)
+    s["config"]["eval"] = {"first": 100}
+    (dqn / "summary.json").write_text(json.dumps(s))
+    with pytest.raises(ValueError, match="evaluation episodes start at 100"):
+        paired_rows([dqn], greedy=g)

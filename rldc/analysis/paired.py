@@ -46,15 +46,38 @@ def _slots(s: dict[str, Any]) -> int:
     return int(s.get("env_slots", s.get("train_slots", 0)))
 
 
-def paired_rows(runs: Sequence[str | Path]) -> list[dict[str, Any]]:
+def _summary(run: str | Path) -> dict[str, Any]:
+    path = Path(run) / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"{run}: no summary.json (not a finished run)")
+    return json.loads(path.read_text())
+
+
+def _first(s: dict[str, Any]) -> int:
+    return int(s.get("config", {}).get("eval", {}).get("first", 0))
+
+
+def paired_rows(
+    runs: Sequence[str | Path], greedy: str | Path | None = None
+) -> list[dict[str, Any]]:
     """One row per run (:data:`COLUMNS`), in the order given; ValueError naming a run that is
-    not finished or not paired with greedy (different episode counts included)."""
+    not finished or not paired with greedy (different episode counts included). A run whose
+    summary has no ``greedy_ee`` (a slot learner's, e.g. ``learner=dqn``) is paired with the
+    ``eval_ee`` of ``greedy``, a finished ``algo=greedy`` run on the same evaluation episodes
+    (the same ``eval.first`` and count; evaluation re-seeds greedy's tie-breaks per episode)."""
+    ref = None
+    if greedy is not None:
+        ref = _summary(greedy)
+        if ref.get("algo") != "greedy" or "eval_ee" not in ref:
+            raise ValueError(f"{greedy}: not a finished algo=greedy run with eval_ee")
     rows = []
     for run in runs:
-        path = Path(run) / "summary.json"
-        if not path.is_file():
-            raise ValueError(f"{run}: no summary.json (not a finished run)")
-        s = json.loads(path.read_text())
+        s = _summary(run)
+        if "greedy_ee" not in s and ref is not None and "eval_ee" in s:
+            if _first(s) != _first(ref):
+                raise ValueError(f"{run}: its evaluation episodes start at {_first(s)}, "
+                                 f"{greedy}'s at {_first(ref)}")  # fmt: skip
+            s = {**s, "greedy_ee": ref["eval_ee"]}
         if "greedy_ee" not in s or "eval_ee" not in s:
             raise ValueError(f"{run}: not paired with greedy (no eval_ee and greedy_ee)")
         v, g = np.asarray(s["eval_ee"], float), np.asarray(s["greedy_ee"], float)
