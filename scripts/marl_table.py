@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError, OSError) as err:
         print(f"marl_table: {err}", file=sys.stderr)
         return 2
-    # a run without a recorded seed sorts first in its variant, not as a TypeError against ints
-    rows.sort(key=lambda r: (r["variant"], r["env_slots"], r["seed"] is not None, r["seed"] or 0))
+    rows.sort(key=_order)
     print("| " + " | ".join(SHOWN) + " |")
     print("|" + "---|" * len(SHOWN))
     for r in rows:
@@ -49,10 +48,15 @@ def main(argv: list[str] | None = None) -> int:
     for line in variant_lines(rows):
         print(line)
     if args.csv:
-        table = kept + rows
-        table.sort(key=lambda r: (r["variant"], int(r["env_slots"]), str(r["seed"])))
-        write_csv(table, args.csv)
+        write_csv(sorted(kept + rows, key=_order), args.csv)
     return 0
+
+
+def _order(r: dict) -> tuple:
+    """Variant, budget, then seed: a new row's values or a kept CSV row's text; a run without a
+    recorded seed (None, or "" in the CSV) first, not a TypeError against ints."""
+    seed = None if r["seed"] in (None, "") else int(r["seed"])
+    return r["variant"], int(r["env_slots"]), seed is not None, seed or 0
 
 
 def _other_rows(path: Path, rows: list[dict]) -> list[dict]:
